@@ -1,0 +1,183 @@
+//! `shoal`: the command line. Parses arguments and calls the library; nothing else.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use shoal::run::run_scenario;
+use shoal::sim::scenario::{Limits, Scenario, parse_scenario, preset, preset_names};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// Formation-control simulation of underactuated torpedo AUVs.
+#[derive(Parser)]
+#[command(name = "shoal", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run one scenario to its end and print the summary as JSON on stdout.
+    Run {
+        /// Scenario document (JSON).
+        #[arg(required_unless_present = "preset", conflicts_with = "preset")]
+        file: Option<PathBuf>,
+        /// Run a built-in preset instead of a file (see `shoal presets`).
+        #[arg(long)]
+        preset: Option<String>,
+        /// Write the trajectory here: `.csv` or `.json`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Most integration steps a run may take.
+        #[arg(long, default_value_t = Limits::default().max_steps)]
+        max_steps: u64,
+    },
+    /// Check a scenario document; print every problem with its JSON path.
+    Validate {
+        /// Scenario document (JSON).
+        file: PathBuf,
+    },
+    /// List the built-in presets.
+    Presets,
+    /// Print a preset as a scenario document.
+    Preset {
+        /// Preset name.
+        name: String,
+    },
+}
+
+/// Exit codes: 0 success, 1 the run failed (diverged), 2 bad input (document or usage).
+const EXIT_RUN_FAILED: u8 = 1;
+const EXIT_BAD_INPUT: u8 = 2;
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match dispatch(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(EXIT_BAD_INPUT)
+        }
+    }
+}
+
+fn dispatch(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Run { file, preset, out, max_steps } => {
+            let scenario = match (file, preset) {
+                (Some(f), None) => load(&f)?,
+                (None, Some(name)) => named_preset(&name)?,
+                _ => bail!("give either a scenario file or --preset NAME"),
+            };
+            run(&scenario, out.as_deref(), &Limits { max_steps, ..Limits::default() })
+        }
+        Command::Validate { file } => {
+            let text = std::fs::read_to_string(&file)
+                .with_context(|| format!("cannot read {}", file.display()))?;
+            match parse_scenario(&text).and_then(|s| s.validate(&Limits::default()).map(|_| s)) {
+                Ok(s) => {
+                    println!(
+                        "{}: valid ({} vehicles, {} steps)",
+                        file.display(),
+                        s.vehicles.len(),
+                        s.n_steps()
+                    );
+                    Ok(ExitCode::SUCCESS)
+                }
+                Err(e) => {
+                    for fe in &e.errors {
+                        eprintln!("{}: {fe}", file.display());
+                    }
+                    Ok(ExitCode::from(EXIT_BAD_INPUT))
+                }
+            }
+        }
+        Command::Presets => {
+            for name in preset_names() {
+                let s = preset(name).expect("listed presets exist");
+                let first = s.description.split(". ").next().unwrap_or("");
+                println!("{name:<20} {first}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Preset { name } => {
+            println!("{}", named_preset(&name)?.to_json_pretty());
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn named_preset(name: &str) -> Result<Scenario> {
+    preset(name).with_context(|| {
+        format!("unknown preset `{name}`; available: {}", preset_names().join(", "))
+    })
+}
+
+fn load(path: &Path) -> Result<Scenario> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let scenario = parse_scenario(&text)
+        .with_context(|| format!("{} is not a valid scenario", path.display()))?;
+    Ok(scenario)
+}
+
+fn run(scenario: &Scenario, out: Option<&Path>, limits: &Limits) -> Result<ExitCode> {
+    enum Format {
+        Csv,
+        Json,
+    }
+    let format = match out.map(|p| p.extension().and_then(|e| e.to_str()).unwrap_or("")) {
+        None => None,
+        Some("csv") => Some(Format::Csv),
+        Some("json") => Some(Format::Json),
+        Some(other) => bail!("--out must end in .csv or .json, not `.{other}`"),
+    };
+    scenario.validate(limits).context("invalid scenario")?;
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let bar = ProgressBar::new(scenario.n_steps());
+        bar.set_style(
+            ProgressStyle::with_template("{bar:40} {pos}/{len} steps, {eta} left")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar
+    });
+    let started = Instant::now();
+    let outcome = run_scenario(scenario, limits, 1000, |k, _| {
+        if let Some(b) = &bar {
+            b.set_position(k);
+        }
+    })
+    .context("invalid scenario")?;
+    let wall_s = started.elapsed().as_secs_f64();
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    if let (Some(path), Some(format)) = (out, format) {
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("cannot create {}", path.display()))?;
+        let w = std::io::BufWriter::new(file);
+        match format {
+            Format::Csv => outcome.trajectory.write_csv(w),
+            Format::Json => outcome.trajectory.write_json(w),
+        }
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let mut doc = serde_json::to_value(&outcome.summary)?;
+    let status = if outcome.failure.is_some() { "failed" } else { "completed" };
+    doc["status"] = status.into();
+    doc["wall_s"] = wall_s.into();
+    if let Some(f) = &outcome.failure {
+        doc["reason"] = f.to_string().into();
+    }
+    println!("{}", serde_json::to_string_pretty(&doc)?);
+    match outcome.failure {
+        Some(f) => {
+            eprintln!("error: run failed: {f}");
+            Ok(ExitCode::from(EXIT_RUN_FAILED))
+        }
+        None => Ok(ExitCode::SUCCESS),
+    }
+}

@@ -1,0 +1,68 @@
+//! Controllers: what turns the vehicles' states into thrust and fin commands.
+//!
+//! `control.kind` selects one: `open_loop` (a schedule) or, later, `formation` (the paper's
+//! controller). Parsing keeps the JSON path of errors inside the chosen kind.
+
+mod open_loop;
+
+pub use open_loop::{OpenLoop, OpenLoopEntry};
+
+use serde::de::{self, Deserializer};
+use serde::{Deserialize, Serialize, Serializer};
+
+/// The `control` object of a scenario, chosen by its `kind`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Control {
+    /// `"kind": "open_loop"`.
+    OpenLoop(OpenLoop),
+}
+
+/// Names `control.kind` accepts.
+pub const CONTROL_KINDS: &[&str] = &["open_loop"];
+
+/// Marks an error raised inside a `control` variant, so that the scenario parser can join
+/// the inner JSON path to the outer one: `\u{1}inner.path\u{1}message`.
+pub(crate) const NESTED_PATH_MARK: char = '\u{1}';
+
+fn nested<E: de::Error>(path: impl std::fmt::Display, msg: impl std::fmt::Display) -> E {
+    E::custom(format!("{NESTED_PATH_MARK}{path}{NESTED_PATH_MARK}{msg}"))
+}
+
+fn variant<T: for<'a> Deserialize<'a>, E: de::Error>(rest: serde_json::Value) -> Result<T, E> {
+    serde_path_to_error::deserialize(rest).map_err(|e| nested(e.path(), e.inner()))
+}
+
+impl<'de> Deserialize<'de> for Control {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let mut map = serde_json::Map::<String, serde_json::Value>::deserialize(d)?;
+        let kind = match map.remove("kind") {
+            Some(serde_json::Value::String(s)) => s,
+            Some(_) => return Err(nested("kind", "expected a string")),
+            None => return Err(de::Error::missing_field("kind")),
+        };
+        let rest = serde_json::Value::Object(map);
+        match kind.as_str() {
+            "open_loop" => variant(rest).map(Control::OpenLoop),
+            other => Err(nested(
+                "kind",
+                format!("unknown kind `{other}`, expected one of {}", CONTROL_KINDS.join(", ")),
+            )),
+        }
+    }
+}
+
+impl Serialize for Control {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let (kind, body) = match self {
+            Control::OpenLoop(ol) => ("open_loop", serde_json::to_value(ol)),
+        };
+        let mut body = match body {
+            Ok(serde_json::Value::Object(m)) => m,
+            _ => return Err(serde::ser::Error::custom("control did not serialize to an object")),
+        };
+        let mut out = serde_json::Map::new();
+        out.insert("kind".into(), kind.into());
+        out.append(&mut body);
+        out.serialize(s)
+    }
+}

@@ -1,0 +1,10 @@
+//! The pure simulation core: no I/O, no async, no clocks; deterministic.
+//!
+//! `model` (vehicle dynamics) ← `control` (controllers) ← `world` (a formation stepped in time)
+//! ← `scenario` (documents, validation, presets). The service layers depend on this module,
+//! never the reverse.
+
+pub mod control;
+pub mod model;
+pub mod scenario;
+pub mod world;

@@ -1,0 +1,377 @@
+//! Six-degree-of-freedom rigid-body and hydrodynamic model of a torpedo AUV.
+//!
+//! | symbol | meaning | unit | frame |
+//! |---|---|---|---|
+//! | η = (x, y, z, φ, θ, ψ) | position and Euler angles (z-y-x) | m, rad | NED earth |
+//! | ν = (u, v, w, p, q, r) | linear and angular velocity | m/s, rad/s | body (x fwd, y stbd, z down) |
+//! | X_prop | propeller thrust | N | body x |
+//! | δs, δr | stern-plane and rudder angles | rad | δs > 0 dives, δr > 0 turns to port |
+//!
+//! M ν̇ = F(ν, η) + B(u) δ with the rigid-body Coriolis terms inside F (Prestero 2001,
+//! Eqs. 4.3, 6.7, 6.8; as pinned in `models/remus100.md`, including − m z_g q r in Y where the
+//! printed Eq. 6.7 has +). M is constant and inverted once, in [`VehicleModel::new`].
+
+use super::params::VehicleParams;
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+
+/// Position/attitude η and body velocity ν of one vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct VehicleState {
+    /// η = (x, y, z [m, NED], φ, θ, ψ [rad]); ψ is never wrapped.
+    pub eta: Vector6<f64>,
+    /// ν = (u, v, w [m/s], p, q, r [rad/s]), body frame.
+    pub nu: Vector6<f64>,
+}
+
+/// Actuator commands held over one integration step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Actuators {
+    /// Propeller thrust X_prop [N].
+    pub thrust_n: f64,
+    /// Stern-plane angle δs [rad]; positive dives.
+    pub stern_rad: f64,
+    /// Rudder angle δr [rad]; positive turns to port.
+    pub rudder_rad: f64,
+}
+
+/// A vehicle ready to simulate: its parameters and the constants derived from them once.
+#[derive(Debug, Clone)]
+pub struct VehicleModel {
+    /// The parameters this model was built from.
+    pub params: VehicleParams,
+    /// Mass m = W/g [kg].
+    pub mass_kg: f64,
+    /// Mass matrix M (rigid body + added mass), Prestero Eq. 6.8.
+    pub mass_matrix: Matrix6<f64>,
+    /// M⁻¹, computed once.
+    pub mass_matrix_inv: Matrix6<f64>,
+    /// Fin limit [rad]; `f64::INFINITY` when unlimited.
+    pub fin_limit_rad: f64,
+    /// Thrust limit [N]; `f64::INFINITY` when unlimited.
+    pub thrust_max_n: f64,
+}
+
+/// Why a parameter set cannot make a model.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ModelError {
+    /// The mass matrix is singular or not positive definite.
+    #[error("mass matrix is not positive definite")]
+    MassMatrix,
+    /// A parameter is out of its meaningful range.
+    #[error("parameter `{name}`: {reason}")]
+    Param {
+        /// Parameter name.
+        name: &'static str,
+        /// What is wrong.
+        reason: &'static str,
+    },
+}
+
+impl VehicleModel {
+    /// Builds the model, checking the parameters and inverting M once.
+    pub fn new(params: VehicleParams) -> Result<Self, ModelError> {
+        let p = &params;
+        let positive = [
+            ("weight_n", p.weight_n),
+            ("gravity_mps2", p.gravity_mps2),
+            ("i_xx_kgm2", p.i_xx_kgm2),
+            ("i_yy_kgm2", p.i_yy_kgm2),
+            ("i_zz_kgm2", p.i_zz_kgm2),
+        ];
+        for (name, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ModelError::Param { name, reason: "must be a positive finite number" });
+            }
+        }
+        if !(p.buoyancy_n.is_finite() && p.buoyancy_n >= 0.0) {
+            return Err(ModelError::Param {
+                name: "buoyancy_n",
+                reason: "must be a finite number ≥ 0",
+            });
+        }
+        let fin_limit_rad = match p.fin_limit_deg {
+            None => f64::INFINITY,
+            Some(d) if d.is_finite() && d > 0.0 && d <= 90.0 => d.to_radians(),
+            Some(_) => {
+                return Err(ModelError::Param {
+                    name: "fin_limit_deg",
+                    reason: "must be in (0, 90] or null",
+                });
+            }
+        };
+        let thrust_max_n = match p.thrust_max_n {
+            None => f64::INFINITY,
+            Some(t) if t.is_finite() && t > 0.0 => t,
+            Some(_) => {
+                return Err(ModelError::Param {
+                    name: "thrust_max_n",
+                    reason: "must be a positive number or null",
+                });
+            }
+        };
+        let m = p.weight_n / p.gravity_mps2;
+        let (xg, yg, zg) = (p.x_g_m, p.y_g_m, p.z_g_m);
+        #[rustfmt::skip]
+        let mass_matrix = Matrix6::new(
+            m - p.x_udot, 0.0,          0.0,               0.0,                 m * zg,              -m * yg,
+            0.0,          m - p.y_vdot, 0.0,               -m * zg,             0.0,                 m * xg - p.y_rdot,
+            0.0,          0.0,          m - p.z_wdot,      m * yg,              -m * xg - p.z_qdot,  0.0,
+            0.0,          -m * zg,      m * yg,            p.i_xx_kgm2 - p.k_pdot, 0.0,              0.0,
+            m * zg,       0.0,          -m * xg - p.m_wdot, 0.0,                p.i_yy_kgm2 - p.m_qdot, 0.0,
+            -m * yg,      m * xg - p.n_vdot, 0.0,          0.0,                 0.0,                 p.i_zz_kgm2 - p.n_rdot,
+        );
+        if !mass_matrix.iter().all(|x| x.is_finite()) {
+            return Err(ModelError::MassMatrix);
+        }
+        // Positive definiteness of the symmetric part: Cholesky succeeds.
+        let sym = (mass_matrix + mass_matrix.transpose()) * 0.5;
+        if sym.cholesky().is_none() {
+            return Err(ModelError::MassMatrix);
+        }
+        let mass_matrix_inv = mass_matrix.try_inverse().ok_or(ModelError::MassMatrix)?;
+        Ok(Self { params, mass_kg: m, mass_matrix, mass_matrix_inv, fin_limit_rad, thrust_max_n })
+    }
+
+    /// Clamps a command to the thrust and fin limits; returns the applied command and which
+    /// of (thrust, stern, rudder) were limited.
+    pub fn saturate(&self, cmd: Actuators) -> (Actuators, [bool; 3]) {
+        let t = cmd.thrust_n.clamp(-self.thrust_max_n, self.thrust_max_n);
+        let s = cmd.stern_rad.clamp(-self.fin_limit_rad, self.fin_limit_rad);
+        let r = cmd.rudder_rad.clamp(-self.fin_limit_rad, self.fin_limit_rad);
+        let sat = [t != cmd.thrust_n, s != cmd.stern_rad, r != cmd.rudder_rad];
+        (Actuators { thrust_n: t, stern_rad: s, rudder_rad: r }, sat)
+    }
+
+    /// Generalised forces F(ν, η) + τ_prop with the fins at zero: hydrostatics (Eq. 4.3),
+    /// damping, added-mass and rigid-body Coriolis terms and the propeller (Eq. 6.7).
+    /// Returns (X, Y, Z [N], K, M, N [N m]) in the body frame.
+    #[inline]
+    pub fn forces_without_fins(&self, state: &VehicleState, thrust_n: f64) -> Vector6<f64> {
+        let p = &self.params;
+        let m = self.mass_kg;
+        let (xg, yg, zg) = (p.x_g_m, p.y_g_m, p.z_g_m);
+        let (w_n, b_n) = (p.weight_n, p.buoyancy_n);
+        let (phi, theta) = (state.eta[3], state.eta[4]);
+        let (u, v, w) = (state.nu[0], state.nu[1], state.nu[2]);
+        let (pr, q, r) = (state.nu[3], state.nu[4], state.nu[5]);
+        let (s_phi, c_phi) = phi.sin_cos();
+        let (s_theta, c_theta) = theta.sin_cos();
+
+        // Hydrostatics, Prestero Eq. 4.3.
+        let wb = w_n - b_n;
+        let x_hs = -wb * s_theta;
+        let y_hs = wb * c_theta * s_phi;
+        let z_hs = wb * c_theta * c_phi;
+        let (gy, gz, gx) =
+            (yg * w_n - p.y_b_m * b_n, zg * w_n - p.z_b_m * b_n, xg * w_n - p.x_b_m * b_n);
+        let k_hs = -gy * c_theta * c_phi - gz * c_theta * s_phi;
+        let m_hs = -gz * s_theta - gx * c_theta * c_phi;
+        let n_hs = -gx * c_theta * s_phi - gy * s_theta;
+
+        let k_prop = p.prop_torque_per_thrust_m * thrust_n;
+
+        // Prestero Eq. 6.7 (with − m z_g q r in Y, as pinned).
+        let x = x_hs
+            + p.x_uu * u * u.abs()
+            + (p.x_wq - m) * w * q
+            + (p.x_qq + m * xg) * q * q
+            + (p.x_vr + m) * v * r
+            + (p.x_rr + m * xg) * r * r
+            - m * yg * pr * q
+            - m * zg * pr * r
+            + thrust_n;
+        let y = y_hs
+            + p.y_vv * v * v.abs()
+            + p.y_rr * r * r.abs()
+            + m * yg * r * r
+            + (p.y_ur - m) * u * r
+            + (p.y_wp + m) * w * pr
+            + (p.y_pq - m * xg) * pr * q
+            + p.y_uv * u * v
+            + m * yg * pr * pr
+            - m * zg * q * r;
+        let z = z_hs
+            + p.z_ww * w * w.abs()
+            + p.z_qq * q * q.abs()
+            + (p.z_uq + m) * u * q
+            + (p.z_vp - m) * v * pr
+            + (p.z_rp - m * xg) * r * pr
+            + p.z_uw * u * w
+            + m * zg * (pr * pr + q * q)
+            - m * yg * r * q;
+        let k = k_hs + p.k_pp * pr * pr.abs() - (p.i_zz_kgm2 - p.i_yy_kgm2) * q * r
+            + m * yg * (u * q - v * pr)
+            - m * zg * (w * pr - u * r)
+            + k_prop;
+        let mm = m_hs
+            + p.m_ww * w * w.abs()
+            + p.m_qq * q * q.abs()
+            + (p.m_uq - m * xg) * u * q
+            + (p.m_vp + m * xg) * v * pr
+            + (p.m_rp - (p.i_xx_kgm2 - p.i_zz_kgm2)) * r * pr
+            + m * zg * (v * r - w * q)
+            + p.m_uw * u * w;
+        let n = n_hs
+            + p.n_vv * v * v.abs()
+            + p.n_rr * r * r.abs()
+            + (p.n_ur - m * xg) * u * r
+            + (p.n_wp + m * xg) * w * pr
+            + (p.n_pq - (p.i_yy_kgm2 - p.i_xx_kgm2)) * pr * q
+            - m * yg * (v * r - w * q)
+            + p.n_uv * u * v;
+        Vector6::new(x, y, z, k, mm, n)
+    }
+
+    /// Fin forces B(u) δ: lift ∝ u² (Prestero Eq. 6.7's Y_uuδr, Z_uuδs, M_uuδs, N_uuδr terms).
+    #[inline]
+    pub fn fin_forces(&self, u_mps: f64, stern_rad: f64, rudder_rad: f64) -> Vector6<f64> {
+        let p = &self.params;
+        let uu = u_mps * u_mps;
+        Vector6::new(
+            0.0,
+            p.y_uudr * uu * rudder_rad,
+            p.z_uuds * uu * stern_rad,
+            0.0,
+            p.m_uuds * uu * stern_rad,
+            p.n_uudr * uu * rudder_rad,
+        )
+    }
+
+    /// ν̇ = M⁻¹ [F(ν, η) + B(u) δ].
+    #[inline]
+    pub fn nu_dot(&self, state: &VehicleState, act: &Actuators) -> Vector6<f64> {
+        let f = self.forces_without_fins(state, act.thrust_n)
+            + self.fin_forces(state.nu[0], act.stern_rad, act.rudder_rad);
+        self.mass_matrix_inv * f
+    }
+
+    /// The time derivative (η̇, ν̇) of the full state under constant actuators.
+    #[inline]
+    pub fn state_dot(&self, state: &VehicleState, act: &Actuators) -> VehicleState {
+        VehicleState { eta: eta_dot(&state.eta, &state.nu), nu: self.nu_dot(state, act) }
+    }
+}
+
+/// Rotation body → NED, R_zyx(φ, θ, ψ) (Fossen 2011, Eq. 2.18).
+#[inline]
+pub fn rotation_zyx(phi: f64, theta: f64, psi: f64) -> Matrix3<f64> {
+    rotation_from_sin_cos(phi.sin_cos(), theta.sin_cos(), psi.sin_cos())
+}
+
+/// R_zyx from (sin, cos) of φ, θ, ψ, for callers that already have them.
+#[inline]
+fn rotation_from_sin_cos(
+    (sf, cf): (f64, f64),
+    (st, ct): (f64, f64),
+    (sp, cp): (f64, f64),
+) -> Matrix3<f64> {
+    Matrix3::new(
+        cp * ct,
+        -sp * cf + cp * st * sf,
+        sp * sf + cp * cf * st,
+        sp * ct,
+        cp * cf + sf * st * sp,
+        -cp * sf + st * sp * cf,
+        -st,
+        ct * sf,
+        ct * cf,
+    )
+}
+
+/// Kinematics η̇ = J(η) ν: ṗ = R_zyx v and (φ̇, θ̇, ψ̇) = J₂ ω,
+/// J₂ = [[1, sφ tθ, cφ tθ], [0, cφ, −sφ], [0, sφ/cθ, cφ/cθ]] (singular at θ = ±90°).
+#[inline]
+pub fn eta_dot(eta: &Vector6<f64>, nu: &Vector6<f64>) -> Vector6<f64> {
+    let (sf, cf) = eta[3].sin_cos();
+    let (st, ct) = eta[4].sin_cos();
+    let (sp, cp) = eta[5].sin_cos();
+    let (u, v, w) = (nu[0], nu[1], nu[2]);
+    let (p, q, r) = (nu[3], nu[4], nu[5]);
+    let r_mat = rotation_from_sin_cos((sf, cf), (st, ct), (sp, cp));
+    let pos_dot = r_mat * Vector3::new(u, v, w);
+    let tt = st / ct;
+    Vector6::new(
+        pos_dot[0],
+        pos_dot[1],
+        pos_dot[2],
+        p + sf * tt * q + cf * tt * r,
+        cf * q - sf * r,
+        (sf * q + cf * r) / ct,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn remus() -> VehicleModel {
+        VehicleModel::new(VehicleParams::remus100()).unwrap()
+    }
+
+    #[test]
+    fn mass_matrix_matches_the_pinned_numbers() {
+        let m = remus().mass_matrix;
+        let expect = [
+            (0, 0, 31.409),
+            (0, 4, 0.5974),
+            (1, 1, 65.979),
+            (1, 3, -0.5974),
+            (1, 5, -1.93),
+            (2, 2, 65.979),
+            (2, 4, 1.93),
+            (3, 3, 0.2474),
+            (4, 4, 8.33),
+            (5, 5, 8.33),
+        ];
+        for (i, j, v) in expect {
+            assert!((m[(i, j)] - v).abs() < 6e-4, "M[{i},{j}] = {} ≠ {v}", m[(i, j)]);
+        }
+    }
+
+    #[test]
+    fn mass_matrix_is_symmetric_positive_definite_and_inverted() {
+        let model = remus();
+        let m = model.mass_matrix;
+        assert!((m - m.transpose()).abs().max() < 1e-15);
+        let eig = m.symmetric_eigenvalues();
+        assert!(eig.iter().all(|&e| e > 0.0), "eigenvalues {eig}");
+        let id = m * model.mass_matrix_inv;
+        assert!((id - Matrix6::identity()).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn rotation_is_orthonormal_and_matches_kinematics() {
+        let r = rotation_zyx(0.3, -0.2, 2.0);
+        assert!((r * r.transpose() - Matrix3::identity()).abs().max() < 1e-14);
+        assert!((r.determinant() - 1.0).abs() < 1e-14);
+        let eta = Vector6::new(0.0, 0.0, 0.0, 0.3, -0.2, 2.0);
+        let nu = Vector6::new(1.0, 0.2, -0.1, 0.0, 0.0, 0.0);
+        let d = eta_dot(&eta, &nu);
+        let v = r * Vector3::new(1.0, 0.2, -0.1);
+        assert!((d.fixed_rows::<3>(0) - v).abs().max() < 1e-15);
+    }
+
+    #[test]
+    fn fin_signs_follow_prestero() {
+        let model = remus();
+        let s =
+            VehicleState { nu: Vector6::new(1.5, 0.0, 0.0, 0.0, 0.0, 0.0), ..Default::default() };
+        // Positive stern plane: nose-down pitch acceleration.
+        let d = model.nu_dot(&s, &Actuators { thrust_n: 0.0, stern_rad: 0.1, rudder_rad: 0.0 });
+        assert!(d[4] < 0.0);
+        // Positive rudder: negative yaw acceleration (turn to port).
+        let d = model.nu_dot(&s, &Actuators { thrust_n: 0.0, stern_rad: 0.0, rudder_rad: 0.1 });
+        assert!(d[5] < 0.0);
+    }
+
+    #[test]
+    fn bad_parameters_are_refused() {
+        let mut p = VehicleParams::remus100();
+        p.weight_n = -1.0;
+        assert!(matches!(VehicleModel::new(p), Err(ModelError::Param { name: "weight_n", .. })));
+        let mut p = VehicleParams::remus100();
+        p.i_yy_kgm2 = 0.0;
+        p.m_qdot = 0.0;
+        assert!(VehicleModel::new(p).is_err());
+    }
+}

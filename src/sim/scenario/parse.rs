@@ -1,0 +1,35 @@
+//! Parsing a scenario document from JSON text, with the JSON path of every type error.
+
+use super::{FieldError, Scenario, ScenarioError};
+use crate::sim::control::NESTED_PATH_MARK;
+
+/// Parses a document (no range checks: see [`Scenario::validate`]). Syntax errors, wrong
+/// types, missing and unknown fields are reported with their JSON path.
+pub fn parse_scenario(json: &str) -> Result<Scenario, ScenarioError> {
+    let mut de = serde_json::Deserializer::from_str(json);
+    let scenario: Scenario =
+        serde_path_to_error::deserialize(&mut de).map_err(|e| path_error(e.path(), e.inner()))?;
+    de.end().map_err(|e| ScenarioError::single("(root)", e.to_string()))?;
+    Ok(scenario)
+}
+
+fn path_error(path: &serde_path_to_error::Path, inner: &serde_json::Error) -> ScenarioError {
+    let outer = display_path(&path.to_string());
+    let message = inner.to_string();
+    // An error from inside a `control` variant carries its own path (see control::nested).
+    let mut parts = message.splitn(3, NESTED_PATH_MARK);
+    if let (Some(""), Some(inner_path), Some(rest)) = (parts.next(), parts.next(), parts.next()) {
+        let joined = match (outer.as_str(), display_path(inner_path).as_str()) {
+            (o, "(root)") => o.to_string(),
+            ("(root)", i) => i.to_string(),
+            (o, i) if i.starts_with('[') => format!("{o}{i}"),
+            (o, i) => format!("{o}.{i}"),
+        };
+        return ScenarioError { errors: vec![FieldError::new(joined, rest)] };
+    }
+    ScenarioError { errors: vec![FieldError::new(outer, message)] }
+}
+
+fn display_path(p: &str) -> String {
+    if p.is_empty() || p == "." { "(root)".to_string() } else { p.to_string() }
+}

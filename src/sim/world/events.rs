@@ -1,0 +1,66 @@
+//! Discrete events a run raises: what changed, for whom, and when.
+
+use serde::Serialize;
+
+/// One of a vehicle's three actuators.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Actuator {
+    /// Propeller thrust.
+    Thrust,
+    /// Stern plane.
+    Stern,
+    /// Rudder.
+    Rudder,
+}
+
+const ACTUATORS: [Actuator; 3] = [Actuator::Thrust, Actuator::Stern, Actuator::Rudder];
+
+/// What happened.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum EventKind {
+    /// An actuator command reached its limit.
+    SaturationStart {
+        /// Which actuator.
+        actuator: Actuator,
+    },
+    /// An actuator command came back inside its limit.
+    SaturationEnd {
+        /// Which actuator.
+        actuator: Actuator,
+    },
+}
+
+/// An event at step `step` (time `t_s`) of vehicle `vehicle`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Event {
+    /// Step index.
+    pub step: u64,
+    /// Time [s].
+    pub t_s: f64,
+    /// Vehicle index.
+    pub vehicle: usize,
+    /// What happened.
+    #[serde(flatten)]
+    pub kind: EventKind,
+}
+
+/// Pushes a start or end event for every actuator whose saturation flag changed.
+pub(super) fn saturation_changes(
+    out: &mut Vec<Event>,
+    step: u64,
+    t_s: f64,
+    vehicle: usize,
+    before: [bool; 3],
+    after: [bool; 3],
+) {
+    for ((actuator, b), a) in ACTUATORS.into_iter().zip(before).zip(after) {
+        let kind = match (b, a) {
+            (false, true) => EventKind::SaturationStart { actuator },
+            (true, false) => EventKind::SaturationEnd { actuator },
+            _ => continue,
+        };
+        out.push(Event { step, t_s, vehicle, kind });
+    }
+}

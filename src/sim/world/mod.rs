@@ -1,0 +1,305 @@
+//! A formation of vehicles stepped in time: `World::step` is the one entry point every runner
+//! (CLI, service, sweep) uses, and everything they show comes out of it.
+
+mod events;
+mod summary;
+
+pub use events::{Actuator, Event, EventKind};
+pub use summary::{FinalState, Summary, VehicleSummary};
+
+use crate::sim::control::{Control, OpenLoop};
+use crate::sim::model::{Actuators, VehicleModel, VehicleParams, VehicleState, rk4_step};
+use crate::sim::scenario::{Limits, Scenario, ScenarioError};
+use nalgebra::Vector6;
+
+/// What one vehicle looks like at one instant: the state at t and the command computed from it
+/// (applied over [t, t + dt]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct VehicleFrame {
+    /// Plant state at t.
+    pub state: VehicleState,
+    /// Command after the thrust and fin limits.
+    pub command: Actuators,
+    /// Whether (thrust, stern, rudder) were limited.
+    pub saturated: [bool; 3],
+}
+
+/// Every vehicle at one instant.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Frame {
+    /// Step index k; t = k·dt.
+    pub step: u64,
+    /// Time t [s].
+    pub t_s: f64,
+    /// Per vehicle, in scenario order.
+    pub vehicles: Vec<VehicleFrame>,
+}
+
+/// Why a run stopped before its end.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    /// A state left the finite numbers or the scenario's sanity bounds.
+    #[error("vehicle {vehicle}: {quantity} at t={t_s} s")]
+    Diverged {
+        /// Vehicle index.
+        vehicle: usize,
+        /// Time of detection [s].
+        t_s: f64,
+        /// What diverged, with its value and bound.
+        quantity: String,
+    },
+    /// `step` was called after the last step.
+    #[error("the run has already reached its duration")]
+    Finished,
+}
+
+#[derive(Debug, Clone)]
+enum Controller {
+    OpenLoop(OpenLoop),
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Bounds {
+    max_speed_mps: f64,
+    max_pitch_rad: f64,
+    max_rate_radps: f64,
+}
+
+/// Accumulated per-vehicle statistics for the summary.
+#[derive(Debug, Clone, Default)]
+struct VehicleStats {
+    saturated_s: [f64; 3],
+    peak_speed_mps: f64,
+}
+
+/// A running simulation.
+#[derive(Debug, Clone)]
+pub struct World {
+    name: String,
+    dt_s: f64,
+    n_steps: u64,
+    record_every_steps: u64,
+    models: Vec<VehicleModel>,
+    controller: Controller,
+    bounds: Bounds,
+    frame: Frame,
+    events: Vec<Event>,
+    stats: Vec<VehicleStats>,
+}
+
+impl World {
+    /// Validates `scenario` against `limits` and builds the world at t = 0, with the first
+    /// command already computed.
+    pub fn new(scenario: &Scenario, limits: &Limits) -> Result<Self, ScenarioError> {
+        scenario.validate(limits)?;
+        let mut models = Vec::with_capacity(scenario.vehicles.len());
+        let mut vehicles = Vec::with_capacity(scenario.vehicles.len());
+        for (i, v) in scenario.vehicles.iter().enumerate() {
+            let params = VehicleParams::preset(&v.model)
+                .ok_or_else(|| {
+                    ScenarioError::single(format!("vehicles[{i}].model"), "unknown model")
+                })?
+                .with_overrides(&v.params)
+                .map_err(|e| {
+                    ScenarioError::single(format!("vehicles[{i}].params"), e.to_string())
+                })?;
+            let model = VehicleModel::new(params).map_err(|e| {
+                ScenarioError::single(format!("vehicles[{i}].params"), e.to_string())
+            })?;
+            models.push(model);
+            let init = &v.initial;
+            let [x, y, z] = init.position_m;
+            let [phi, theta, psi] = init.attitude_deg.map(f64::to_radians);
+            let [u, vv, w] = init.velocity_mps;
+            let [p, q, r] = init.rates_dps.map(f64::to_radians);
+            vehicles.push(VehicleFrame {
+                state: VehicleState {
+                    eta: Vector6::new(x, y, z, phi, theta, psi),
+                    nu: Vector6::new(u, vv, w, p, q, r),
+                },
+                ..Default::default()
+            });
+        }
+        let controller = match &scenario.control {
+            Control::OpenLoop(ol) => Controller::OpenLoop(ol.clone()),
+        };
+        let d = &scenario.divergence;
+        let n = vehicles.len();
+        let mut world = Self {
+            name: scenario.name.clone(),
+            dt_s: scenario.dt_s,
+            n_steps: scenario.n_steps(),
+            record_every_steps: scenario.record_every_steps(),
+            models,
+            controller,
+            bounds: Bounds {
+                max_speed_mps: d.max_speed_mps,
+                max_pitch_rad: d.max_pitch_deg.to_radians(),
+                max_rate_radps: d.max_rate_dps.to_radians(),
+            },
+            frame: Frame { step: 0, t_s: 0.0, vehicles },
+            events: Vec::new(),
+            stats: vec![VehicleStats::default(); n],
+        };
+        world.update_commands();
+        world.update_peaks();
+        Ok(world)
+    }
+
+    /// The current frame (state at t and the command computed at t).
+    pub fn frame(&self) -> &Frame {
+        &self.frame
+    }
+
+    /// Events raised by the last call to `step` (or by construction).
+    pub fn events(&self) -> &[Event] {
+        &self.events
+    }
+
+    /// Integration step [s].
+    pub fn dt_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    /// Total steps of the run.
+    pub fn n_steps(&self) -> u64 {
+        self.n_steps
+    }
+
+    /// Steps between recorded frames.
+    pub fn record_every_steps(&self) -> u64 {
+        self.record_every_steps
+    }
+
+    /// Whether the current frame is one to record (every `record_every_steps`, and the last).
+    pub fn is_record_step(&self) -> bool {
+        self.frame.step % self.record_every_steps == 0 || self.is_done()
+    }
+
+    /// Whether the run has reached its duration.
+    pub fn is_done(&self) -> bool {
+        self.frame.step >= self.n_steps
+    }
+
+    /// Number of vehicles.
+    pub fn n_vehicles(&self) -> usize {
+        self.models.len()
+    }
+
+    /// The vehicle models, in scenario order.
+    pub fn models(&self) -> &[VehicleModel] {
+        &self.models
+    }
+
+    /// Advances every vehicle by one `dt` with the held commands, then computes the next ones.
+    pub fn step(&mut self) -> Result<&Frame, SimError> {
+        if self.is_done() {
+            return Err(SimError::Finished);
+        }
+        self.events.clear();
+        let dt = self.dt_s;
+        for ((vf, model), stats) in
+            self.frame.vehicles.iter_mut().zip(&self.models).zip(&mut self.stats)
+        {
+            for (acc, &sat) in stats.saturated_s.iter_mut().zip(&vf.saturated) {
+                if sat {
+                    *acc += dt;
+                }
+            }
+            vf.state = rk4_step(model, &vf.state, &vf.command, dt);
+        }
+        self.frame.step += 1;
+        // k·dt, not a running sum, so that times do not drift.
+        self.frame.t_s = self.frame.step as f64 * dt;
+        self.check_divergence()?;
+        self.update_commands();
+        self.update_peaks();
+        Ok(&self.frame)
+    }
+
+    /// The summary of the run so far.
+    pub fn summary(&self) -> Summary {
+        Summary::new(
+            &self.name,
+            &self.frame,
+            self.dt_s,
+            self.stats.iter().map(|s| (s.saturated_s, s.peak_speed_mps)),
+        )
+    }
+
+    fn check_divergence(&self) -> Result<(), SimError> {
+        let t_s = self.frame.t_s;
+        let b = self.bounds;
+        for (vehicle, vf) in self.frame.vehicles.iter().enumerate() {
+            let s = &vf.state;
+            let fail = |quantity: String| Err(SimError::Diverged { vehicle, t_s, quantity });
+            if let Some(k) = s.eta.iter().chain(s.nu.iter()).position(|x| !x.is_finite()) {
+                return fail(format!("state {} not finite", STATE_NAMES[k]));
+            }
+            let speed = s.nu.fixed_rows::<3>(0).norm();
+            if speed > b.max_speed_mps {
+                return fail(format!("speed {speed:.3} m/s beyond {} m/s", b.max_speed_mps));
+            }
+            let theta = s.eta[4];
+            if theta.abs() > b.max_pitch_rad {
+                return fail(format!(
+                    "pitch {:.2} deg beyond ±{:.2} deg",
+                    theta.to_degrees(),
+                    b.max_pitch_rad.to_degrees()
+                ));
+            }
+            let rate = s.nu.fixed_rows::<3>(3).amax();
+            if rate > b.max_rate_radps {
+                return fail(format!(
+                    "angular rate {:.1} deg/s beyond {:.1} deg/s",
+                    rate.to_degrees(),
+                    b.max_rate_radps.to_degrees()
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn update_commands(&mut self) {
+        let t_s = self.frame.t_s;
+        let step = self.frame.step;
+        for (vehicle, (vf, model)) in self.frame.vehicles.iter_mut().zip(&self.models).enumerate() {
+            let wanted = match &self.controller {
+                Controller::OpenLoop(ol) => ol.command_at(t_s),
+            };
+            let (applied, saturated) = model.saturate(wanted);
+            events::saturation_changes(
+                &mut self.events,
+                step,
+                t_s,
+                vehicle,
+                vf.saturated,
+                saturated,
+            );
+            vf.command = applied;
+            vf.saturated = saturated;
+        }
+    }
+
+    fn update_peaks(&mut self) {
+        for (vf, stats) in self.frame.vehicles.iter().zip(&mut self.stats) {
+            stats.peak_speed_mps = stats.peak_speed_mps.max(vf.state.nu.fixed_rows::<3>(0).norm());
+        }
+    }
+}
+
+/// Names of the 12 state components, in (η, ν) order, as in the CSV.
+pub const STATE_NAMES: [&str; 12] = [
+    "x_m",
+    "y_m",
+    "z_m",
+    "phi_rad",
+    "theta_rad",
+    "psi_rad",
+    "u_mps",
+    "v_mps",
+    "w_mps",
+    "p_radps",
+    "q_radps",
+    "r_radps",
+];
