@@ -49,7 +49,79 @@ pub struct VehicleModel {
     pub fin_limit_rad: f64,
     /// Thrust limit [N]; `f64::INFINITY` when unlimited.
     pub thrust_max_n: f64,
+    /// Coefficient combinations of Eq. 6.7, formed once.
+    coeffs: Coeffs,
+    /// Whether M⁻¹ couples only (u, w, q) among themselves and (v, p, r) among themselves
+    /// (true when y_g = 0 and no cross added mass): the product then skips the zero blocks.
+    decoupled: bool,
 }
+
+/// The parameter combinations of Prestero's Eq. 6.7 (e.g. X_wq − m, M_rp − (I_xx − I_zz)),
+/// computed once instead of in every right-hand-side evaluation. Same association as the
+/// written-out equations, so the results are bit-identical.
+#[derive(Debug, Clone, Copy)]
+struct Coeffs {
+    x_wq_m: f64,
+    x_qq_mxg: f64,
+    x_vr_m: f64,
+    x_rr_mxg: f64,
+    myg: f64,
+    mzg: f64,
+    y_ur_m: f64,
+    y_wp_m: f64,
+    y_pq_mxg: f64,
+    z_uq_m: f64,
+    z_vp_m: f64,
+    z_rp_mxg: f64,
+    k_qr: f64,
+    m_uq_mxg: f64,
+    m_vp_mxg: f64,
+    m_rp_i: f64,
+    n_ur_mxg: f64,
+    n_wp_mxg: f64,
+    n_pq_i: f64,
+    /// W − B [N].
+    wb: f64,
+    /// (x_g W − x_b B, y_g W − y_b B, z_g W − z_b B) [N m].
+    gx: f64,
+    gy: f64,
+    gz: f64,
+}
+
+impl Coeffs {
+    fn new(p: &VehicleParams, m: f64) -> Self {
+        let (xg, yg, zg) = (p.x_g_m, p.y_g_m, p.z_g_m);
+        Self {
+            x_wq_m: p.x_wq - m,
+            x_qq_mxg: p.x_qq + m * xg,
+            x_vr_m: p.x_vr + m,
+            x_rr_mxg: p.x_rr + m * xg,
+            myg: m * yg,
+            mzg: m * zg,
+            y_ur_m: p.y_ur - m,
+            y_wp_m: p.y_wp + m,
+            y_pq_mxg: p.y_pq - m * xg,
+            z_uq_m: p.z_uq + m,
+            z_vp_m: p.z_vp - m,
+            z_rp_mxg: p.z_rp - m * xg,
+            k_qr: p.i_zz_kgm2 - p.i_yy_kgm2,
+            m_uq_mxg: p.m_uq - m * xg,
+            m_vp_mxg: p.m_vp + m * xg,
+            m_rp_i: p.m_rp - (p.i_xx_kgm2 - p.i_zz_kgm2),
+            n_ur_mxg: p.n_ur - m * xg,
+            n_wp_mxg: p.n_wp + m * xg,
+            n_pq_i: p.n_pq - (p.i_yy_kgm2 - p.i_xx_kgm2),
+            wb: p.weight_n - p.buoyancy_n,
+            gx: xg * p.weight_n - p.x_b_m * p.buoyancy_n,
+            gy: yg * p.weight_n - p.y_b_m * p.buoyancy_n,
+            gz: zg * p.weight_n - p.z_b_m * p.buoyancy_n,
+        }
+    }
+}
+
+/// Indices of the two decoupled groups of ν: (u, w, q) and (v, p, r).
+const GROUP_A: [usize; 3] = [0, 2, 4];
+const GROUP_B: [usize; 3] = [1, 3, 5];
 
 /// Why a parameter set cannot make a model.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -129,7 +201,22 @@ impl VehicleModel {
             return Err(ModelError::MassMatrix);
         }
         let mass_matrix_inv = mass_matrix.try_inverse().ok_or(ModelError::MassMatrix)?;
-        Ok(Self { params, mass_kg: m, mass_matrix, mass_matrix_inv, fin_limit_rad, thrust_max_n })
+        let decoupled = GROUP_A.iter().all(|&i| {
+            GROUP_B
+                .iter()
+                .all(|&j| mass_matrix_inv[(i, j)] == 0.0 && mass_matrix_inv[(j, i)] == 0.0)
+        });
+        let coeffs = Coeffs::new(&params, m);
+        Ok(Self {
+            params,
+            mass_kg: m,
+            mass_matrix,
+            mass_matrix_inv,
+            fin_limit_rad,
+            thrust_max_n,
+            coeffs,
+            decoupled,
+        })
     }
 
     /// Clamps a command to the thrust and fin limits; returns the applied command and which
@@ -147,77 +234,92 @@ impl VehicleModel {
     /// Returns (X, Y, Z [N], K, M, N [N m]) in the body frame.
     #[inline]
     pub fn forces_without_fins(&self, state: &VehicleState, thrust_n: f64) -> Vector6<f64> {
+        self.forces_without_fins_trig(state, &EulerTrig::of(&state.eta), thrust_n)
+    }
+
+    /// [`Self::forces_without_fins`] with the attitude's sines and cosines given.
+    #[inline(always)]
+    fn forces_without_fins_trig(
+        &self,
+        state: &VehicleState,
+        trig: &EulerTrig,
+        thrust_n: f64,
+    ) -> Vector6<f64> {
         let p = &self.params;
-        let m = self.mass_kg;
-        let (xg, yg, zg) = (p.x_g_m, p.y_g_m, p.z_g_m);
-        let (w_n, b_n) = (p.weight_n, p.buoyancy_n);
-        let (phi, theta) = (state.eta[3], state.eta[4]);
+        let c = &self.coeffs;
         let (u, v, w) = (state.nu[0], state.nu[1], state.nu[2]);
         let (pr, q, r) = (state.nu[3], state.nu[4], state.nu[5]);
-        let (s_phi, c_phi) = phi.sin_cos();
-        let (s_theta, c_theta) = theta.sin_cos();
+        let (s_phi, c_phi) = trig.phi;
+        let (s_theta, c_theta) = trig.theta;
 
         // Hydrostatics, Prestero Eq. 4.3.
-        let wb = w_n - b_n;
-        let x_hs = -wb * s_theta;
-        let y_hs = wb * c_theta * s_phi;
-        let z_hs = wb * c_theta * c_phi;
-        let (gy, gz, gx) =
-            (yg * w_n - p.y_b_m * b_n, zg * w_n - p.z_b_m * b_n, xg * w_n - p.x_b_m * b_n);
-        let k_hs = -gy * c_theta * c_phi - gz * c_theta * s_phi;
-        let m_hs = -gz * s_theta - gx * c_theta * c_phi;
-        let n_hs = -gx * c_theta * s_phi - gy * s_theta;
+        let x_hs = -c.wb * s_theta;
+        let y_hs = c.wb * c_theta * s_phi;
+        let z_hs = c.wb * c_theta * c_phi;
+        let k_hs = -c.gy * c_theta * c_phi - c.gz * c_theta * s_phi;
+        let m_hs = -c.gz * s_theta - c.gx * c_theta * c_phi;
+        let n_hs = -c.gx * c_theta * s_phi - c.gy * s_theta;
 
         let k_prop = p.prop_torque_per_thrust_m * thrust_n;
 
-        // Prestero Eq. 6.7 (with − m z_g q r in Y, as pinned).
+        // Prestero Eq. 6.7 (with − m z_g q r in Y, as pinned):
+        // X = X_HS + X_u|u| u|u| + (X_wq − m) w q + (X_qq + m x_g) q² + (X_vr + m) v r
+        //     + (X_rr + m x_g) r² − m y_g p q − m z_g p r + X_prop
         let x = x_hs
             + p.x_uu * u * u.abs()
-            + (p.x_wq - m) * w * q
-            + (p.x_qq + m * xg) * q * q
-            + (p.x_vr + m) * v * r
-            + (p.x_rr + m * xg) * r * r
-            - m * yg * pr * q
-            - m * zg * pr * r
+            + c.x_wq_m * w * q
+            + c.x_qq_mxg * q * q
+            + c.x_vr_m * v * r
+            + c.x_rr_mxg * r * r
+            - c.myg * pr * q
+            - c.mzg * pr * r
             + thrust_n;
+        // Y = Y_HS + Y_v|v| v|v| + Y_r|r| r|r| + m y_g r² + (Y_ur − m) u r + (Y_wp + m) w p
+        //     + (Y_pq − m x_g) p q + Y_uv u v + m y_g p² − m z_g q r
         let y = y_hs
             + p.y_vv * v * v.abs()
             + p.y_rr * r * r.abs()
-            + m * yg * r * r
-            + (p.y_ur - m) * u * r
-            + (p.y_wp + m) * w * pr
-            + (p.y_pq - m * xg) * pr * q
+            + c.myg * r * r
+            + c.y_ur_m * u * r
+            + c.y_wp_m * w * pr
+            + c.y_pq_mxg * pr * q
             + p.y_uv * u * v
-            + m * yg * pr * pr
-            - m * zg * q * r;
+            + c.myg * pr * pr
+            - c.mzg * q * r;
+        // Z = Z_HS + Z_w|w| w|w| + Z_q|q| q|q| + (Z_uq + m) u q + (Z_vp − m) v p
+        //     + (Z_rp − m x_g) r p + Z_uw u w + m z_g (p² + q²) − m y_g r q
         let z = z_hs
             + p.z_ww * w * w.abs()
             + p.z_qq * q * q.abs()
-            + (p.z_uq + m) * u * q
-            + (p.z_vp - m) * v * pr
-            + (p.z_rp - m * xg) * r * pr
+            + c.z_uq_m * u * q
+            + c.z_vp_m * v * pr
+            + c.z_rp_mxg * r * pr
             + p.z_uw * u * w
-            + m * zg * (pr * pr + q * q)
-            - m * yg * r * q;
-        let k = k_hs + p.k_pp * pr * pr.abs() - (p.i_zz_kgm2 - p.i_yy_kgm2) * q * r
-            + m * yg * (u * q - v * pr)
-            - m * zg * (w * pr - u * r)
+            + c.mzg * (pr * pr + q * q)
+            - c.myg * r * q;
+        // K = K_HS + K_p|p| p|p| − (I_zz − I_yy) q r + m y_g (u q − v p) − m z_g (w p − u r) + K_prop
+        let k = k_hs + p.k_pp * pr * pr.abs() - c.k_qr * q * r + c.myg * (u * q - v * pr)
+            - c.mzg * (w * pr - u * r)
             + k_prop;
+        // M = M_HS + M_w|w| w|w| + M_q|q| q|q| + (M_uq − m x_g) u q + (M_vp + m x_g) v p
+        //     + [M_rp − (I_xx − I_zz)] r p + m z_g (v r − w q) + M_uw u w
         let mm = m_hs
             + p.m_ww * w * w.abs()
             + p.m_qq * q * q.abs()
-            + (p.m_uq - m * xg) * u * q
-            + (p.m_vp + m * xg) * v * pr
-            + (p.m_rp - (p.i_xx_kgm2 - p.i_zz_kgm2)) * r * pr
-            + m * zg * (v * r - w * q)
+            + c.m_uq_mxg * u * q
+            + c.m_vp_mxg * v * pr
+            + c.m_rp_i * r * pr
+            + c.mzg * (v * r - w * q)
             + p.m_uw * u * w;
+        // N = N_HS + N_v|v| v|v| + N_r|r| r|r| + (N_ur − m x_g) u r + (N_wp + m x_g) w p
+        //     + [N_pq − (I_yy − I_xx)] p q − m y_g (v r − w q) + N_uv u v
         let n = n_hs
             + p.n_vv * v * v.abs()
             + p.n_rr * r * r.abs()
-            + (p.n_ur - m * xg) * u * r
-            + (p.n_wp + m * xg) * w * pr
-            + (p.n_pq - (p.i_yy_kgm2 - p.i_xx_kgm2)) * pr * q
-            - m * yg * (v * r - w * q)
+            + c.n_ur_mxg * u * r
+            + c.n_wp_mxg * w * pr
+            + c.n_pq_i * pr * q
+            - c.myg * (v * r - w * q)
             + p.n_uv * u * v;
         Vector6::new(x, y, z, k, mm, n)
     }
@@ -240,15 +342,46 @@ impl VehicleModel {
     /// ν̇ = M⁻¹ [F(ν, η) + B(u) δ].
     #[inline]
     pub fn nu_dot(&self, state: &VehicleState, act: &Actuators) -> Vector6<f64> {
-        let f = self.forces_without_fins(state, act.thrust_n)
+        self.nu_dot_trig(state, &EulerTrig::of(&state.eta), act)
+    }
+
+    #[inline(always)]
+    fn nu_dot_trig(&self, state: &VehicleState, trig: &EulerTrig, act: &Actuators) -> Vector6<f64> {
+        let f = self.forces_without_fins_trig(state, trig, act.thrust_n)
             + self.fin_forces(state.nu[0], act.stern_rad, act.rudder_rad);
-        self.mass_matrix_inv * f
+        self.apply_mass_inverse(&f)
+    }
+
+    /// M⁻¹ f. When M⁻¹ is block-decoupled the zero blocks are skipped; the remaining terms
+    /// are summed in the same order as the full product, so the result is bit-identical.
+    #[inline(always)]
+    pub fn apply_mass_inverse(&self, f: &Vector6<f64>) -> Vector6<f64> {
+        if !self.decoupled {
+            return self.mass_matrix_inv * f;
+        }
+        let m = &self.mass_matrix_inv;
+        // Group (u, w, q) = indices 0, 2, 4; group (v, p, r) = 1, 3, 5.
+        let row_a = |i: usize| m[(i, 0)] * f[0] + m[(i, 2)] * f[2] + m[(i, 4)] * f[4];
+        let row_b = |i: usize| m[(i, 1)] * f[1] + m[(i, 3)] * f[3] + m[(i, 5)] * f[5];
+        Vector6::new(row_a(0), row_b(1), row_a(2), row_b(3), row_a(4), row_b(5))
     }
 
     /// The time derivative (η̇, ν̇) of the full state under constant actuators.
     #[inline]
     pub fn state_dot(&self, state: &VehicleState, act: &Actuators) -> VehicleState {
-        VehicleState { eta: eta_dot(&state.eta, &state.nu), nu: self.nu_dot(state, act) }
+        self.state_dot_trig(state, &EulerTrig::of(&state.eta), act)
+    }
+
+    /// [`Self::state_dot`] with the attitude's trig given: one set of sines and cosines serves
+    /// the kinematics and the hydrostatics.
+    #[inline(always)]
+    pub(crate) fn state_dot_trig(
+        &self,
+        state: &VehicleState,
+        trig: &EulerTrig,
+        act: &Actuators,
+    ) -> VehicleState {
+        VehicleState { eta: eta_dot_trig(trig, &state.nu), nu: self.nu_dot_trig(state, trig, act) }
     }
 }
 
@@ -282,21 +415,72 @@ fn rotation_from_sin_cos(
 /// J₂ = [[1, sφ tθ, cφ tθ], [0, cφ, −sφ], [0, sφ/cθ, cφ/cθ]] (singular at θ = ±90°).
 #[inline]
 pub fn eta_dot(eta: &Vector6<f64>, nu: &Vector6<f64>) -> Vector6<f64> {
-    let (sf, cf) = eta[3].sin_cos();
-    let (st, ct) = eta[4].sin_cos();
-    let (sp, cp) = eta[5].sin_cos();
+    eta_dot_trig(&EulerTrig::of(eta), nu)
+}
+
+/// (sin, cos) of φ, θ, ψ, computed once per right-hand-side evaluation.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct EulerTrig {
+    phi: (f64, f64),
+    theta: (f64, f64),
+    psi: (f64, f64),
+}
+
+impl EulerTrig {
+    #[inline(always)]
+    pub(crate) fn of(eta: &Vector6<f64>) -> Self {
+        Self { phi: eta[3].sin_cos(), theta: eta[4].sin_cos(), psi: eta[5].sin_cos() }
+    }
+
+    /// The trig of the angles (φ + dφ, θ + dθ, ψ + dψ), where `eta` holds them.
+    ///
+    /// RK4's inner stages move the angles by h/2·(rate) or h·(rate), a few hundredths of a
+    /// radian: the angle-sum formulas with a short Taylor series of the increment give the
+    /// same values to rounding (error < 1e-17 for |d| ≤ 0.05) at a fraction of the cost of
+    /// three library `sin_cos` calls, which dominate the step otherwise.
+    #[inline(always)]
+    pub(crate) fn shifted(&self, eta: &Vector6<f64>, d: [f64; 3]) -> Self {
+        #[inline(always)]
+        fn shift(base: (f64, f64), angle: f64, d: f64) -> (f64, f64) {
+            if d.abs() > 0.05 {
+                return angle.sin_cos();
+            }
+            let d2 = d * d;
+            // |d| ≤ 0.05: the first omitted terms, d⁹/9! and d¹⁰/10!, are below 1e-17.
+            let sin_d = d
+                * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))));
+            let cos_d = 1.0
+                - d2 * 0.5
+                    * (1.0
+                        - d2 * (1.0 / 12.0)
+                            * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0))));
+            let (s, c) = base;
+            (s * cos_d + c * sin_d, c * cos_d - s * sin_d)
+        }
+        Self {
+            phi: shift(self.phi, eta[3], d[0]),
+            theta: shift(self.theta, eta[4], d[1]),
+            psi: shift(self.psi, eta[5], d[2]),
+        }
+    }
+}
+
+#[inline(always)]
+fn eta_dot_trig(trig: &EulerTrig, nu: &Vector6<f64>) -> Vector6<f64> {
+    let ((sf, cf), (st, ct), (sp, cp)) = (trig.phi, trig.theta, trig.psi);
     let (u, v, w) = (nu[0], nu[1], nu[2]);
     let (p, q, r) = (nu[3], nu[4], nu[5]);
     let r_mat = rotation_from_sin_cos((sf, cf), (st, ct), (sp, cp));
     let pos_dot = r_mat * Vector3::new(u, v, w);
-    let tt = st / ct;
+    let inv_ct = 1.0 / ct;
+    let tt = st * inv_ct;
     Vector6::new(
         pos_dot[0],
         pos_dot[1],
         pos_dot[2],
         p + sf * tt * q + cf * tt * r,
         cf * q - sf * r,
-        (sf * q + cf * r) / ct,
+        (sf * q + cf * r) * inv_ct,
     )
 }
 

@@ -1,6 +1,6 @@
 //! Classical fourth-order Runge–Kutta with the actuator commands held over the step.
 
-use super::dynamics::{Actuators, VehicleModel, VehicleState};
+use super::dynamics::{Actuators, EulerTrig, VehicleModel, VehicleState};
 
 /// States smaller than this in magnitude are set to zero after each step [SI units].
 ///
@@ -16,7 +16,22 @@ pub fn rk4_step(
     act: &Actuators,
     dt_s: f64,
 ) -> VehicleState {
-    rk4_step_with(state, dt_s, |s| model.state_dot(s, act))
+    let h = dt_s;
+    let t1 = EulerTrig::of(&state.eta);
+    let k1 = model.state_dot_trig(state, &t1, act);
+    let s2 = axpy(state, 0.5 * h, &k1);
+    let k2 = model.state_dot_trig(&s2, &t1.shifted(&s2.eta, angle_step(0.5 * h, &k1)), act);
+    let s3 = axpy(state, 0.5 * h, &k2);
+    let k3 = model.state_dot_trig(&s3, &t1.shifted(&s3.eta, angle_step(0.5 * h, &k2)), act);
+    let s4 = axpy(state, h, &k3);
+    let k4 = model.state_dot_trig(&s4, &t1.shifted(&s4.eta, angle_step(h, &k3)), act);
+    combine(state, h, &k1, &k2, &k3, &k4)
+}
+
+/// The change of (φ, θ, ψ) over `a` seconds at the rates of `k`.
+#[inline(always)]
+fn angle_step(a: f64, k: &VehicleState) -> [f64; 3] {
+    [a * k.eta[3], a * k.eta[4], a * k.eta[5]]
 }
 
 /// Classical RK4 on any right-hand side `f(state) -> state_dot`, with the flush of
@@ -32,17 +47,34 @@ pub fn rk4_step_with(
     let k2 = f(&axpy(state, 0.5 * h, &k1));
     let k3 = f(&axpy(state, 0.5 * h, &k2));
     let k4 = f(&axpy(state, h, &k3));
+    combine(state, h, &k1, &k2, &k3, &k4)
+}
+
+/// x + h/6 (k1 + 2 k2 + 2 k3 + k4), then the flush of [`FLUSH_TO_ZERO_BELOW`].
+#[inline(always)]
+fn combine(
+    state: &VehicleState,
+    h: f64,
+    k1: &VehicleState,
+    k2: &VehicleState,
+    k3: &VehicleState,
+    k4: &VehicleState,
+) -> VehicleState {
     let sixth = h / 6.0;
     let mut out = VehicleState {
         eta: state.eta + (k1.eta + (k2.eta + k3.eta) * 2.0 + k4.eta) * sixth,
         nu: state.nu + (k1.nu + (k2.nu + k3.nu) * 2.0 + k4.nu) * sixth,
     };
-    for x in out.eta.iter_mut().chain(out.nu.iter_mut()) {
-        if x.abs() < FLUSH_TO_ZERO_BELOW {
-            *x = 0.0;
-        }
+    for i in 0..6 {
+        out.eta[i] = flush(out.eta[i]);
+        out.nu[i] = flush(out.nu[i]);
     }
     out
+}
+
+#[inline(always)]
+fn flush(x: f64) -> f64 {
+    if x.abs() < FLUSH_TO_ZERO_BELOW { 0.0 } else { x }
 }
 
 #[inline]
@@ -61,7 +93,7 @@ mod tests {
         let s = VehicleState { eta: Vector6::repeat(1.0), nu: Vector6::repeat(1.0) };
         for h in [0.1, 0.05] {
             let out = rk4_step_with(&s, h, |x| VehicleState { eta: -x.eta, nu: -x.nu });
-            let err = (out.eta[0] - (-h as f64).exp()).abs();
+            let err = (out.eta[0] - (-h).exp()).abs();
             let expected = h.powi(5) / 120.0;
             assert!((err / expected - 1.0).abs() < 0.1, "h={h}: err {err:e} vs {expected:e}");
         }

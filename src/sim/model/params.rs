@@ -318,6 +318,6 @@ mod tests {
         let names = VehicleParams::names();
         assert!(names.contains(&"prop_torque_per_thrust_m".to_string()));
         assert!(names.contains(&"thrust_max_n".to_string()));
-        assert_eq!(names.len(), 66);
+        assert_eq!(names.len(), 61);
     }
 }

@@ -25,11 +25,35 @@ fn path_error(path: &serde_path_to_error::Path, inner: &serde_json::Error) -> Sc
             (o, i) if i.starts_with('[') => format!("{o}{i}"),
             (o, i) => format!("{o}.{i}"),
         };
-        return ScenarioError { errors: vec![FieldError::new(joined, rest)] };
+        return ScenarioError { errors: vec![FieldError::new(name_the_field(joined, rest), rest)] };
     }
-    ScenarioError { errors: vec![FieldError::new(outer, message)] }
+    ScenarioError { errors: vec![FieldError::new(name_the_field(outer, &message), message)] }
 }
 
+/// The path of a "missing field `x`" or "duplicate field `x`" error, which serde raises at the
+/// parent object: the field's own path.
+fn name_the_field(parent: String, message: &str) -> String {
+    let field = ["missing field `", "duplicate field `"]
+        .iter()
+        .find_map(|prefix| message.strip_prefix(prefix))
+        .and_then(|rest| rest.split('`').next());
+    match field {
+        Some(f) if parent == "(root)" => f.to_string(),
+        Some(f) => format!("{parent}.{f}"),
+        None => parent,
+    }
+}
+
+/// serde_path_to_error's path as we print it: `(root)` for the document itself, and no `?`
+/// segments (it writes `?` where a syntax error left the key unknown).
 fn display_path(p: &str) -> String {
+    let mut p = p;
+    loop {
+        let trimmed = p.strip_suffix(".?").or_else(|| p.strip_suffix('?')).unwrap_or(p);
+        if trimmed == p {
+            break;
+        }
+        p = trimmed;
+    }
     if p.is_empty() || p == "." { "(root)".to_string() } else { p.to_string() }
 }

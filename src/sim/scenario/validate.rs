@@ -2,7 +2,7 @@
 
 use super::{FieldError, Scenario, ScenarioError};
 use crate::sim::control::{Control, OpenLoop};
-use crate::sim::model::{VEHICLE_PRESETS, VehicleModel, VehicleParams};
+use crate::sim::model::{ParamError, VEHICLE_PRESETS, VehicleModel, VehicleParams};
 
 /// Caps a server or CLI puts on a document, beyond the physics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -64,10 +64,10 @@ impl Scenario {
         let mut c = Checker { errors: Vec::new() };
         if self.name.trim().is_empty() {
             c.err("name", "must not be empty");
-        } else if self.name.len() > 200 {
+        } else if self.name.chars().count() > 200 {
             c.err("name", "must be at most 200 characters");
         }
-        if self.description.len() > 10_000 {
+        if self.description.chars().count() > 10_000 {
             c.err("description", "must be at most 10000 characters");
         }
         let dt_ok = if !(self.dt_s.is_finite() && self.dt_s > 0.0 && self.dt_s <= 1.0) {
@@ -153,8 +153,11 @@ fn check_vehicle(c: &mut Checker, i: usize, v: &super::VehicleSpec) {
                 }
             }
             if overrides_ok {
-                match preset.with_overrides(&v.params).map_err(|e| e.to_string()) {
-                    Err(e) => c.err(format!("{base}.params"), e),
+                match preset.with_overrides(&v.params) {
+                    Err(
+                        ref e @ (ParamError::Unknown(ref name) | ParamError::NotOptional(ref name)),
+                    ) => c.err(format!("{base}.params.{name}"), e.to_string()),
+                    Err(e) => c.err(format!("{base}.params"), e.to_string()),
                     Ok(params) => {
                         if let Err(crate::sim::model::ModelError::Param { name, reason }) =
                             VehicleModel::new(params.clone())

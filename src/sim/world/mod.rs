@@ -69,7 +69,8 @@ struct Bounds {
 #[derive(Debug, Clone, Default)]
 struct VehicleStats {
     saturated_s: [f64; 3],
-    peak_speed_mps: f64,
+    /// Largest ‖(u, v, w)‖² [m²/s²] (the root is taken once, for the summary).
+    peak_speed_sq: f64,
 }
 
 /// A running simulation.
@@ -173,7 +174,7 @@ impl World {
 
     /// Whether the current frame is one to record (every `record_every_steps`, and the last).
     pub fn is_record_step(&self) -> bool {
-        self.frame.step % self.record_every_steps == 0 || self.is_done()
+        self.frame.step.is_multiple_of(self.record_every_steps) || self.is_done()
     }
 
     /// Whether the run has reached its duration.
@@ -201,9 +202,11 @@ impl World {
         for ((vf, model), stats) in
             self.frame.vehicles.iter_mut().zip(&self.models).zip(&mut self.stats)
         {
-            for (acc, &sat) in stats.saturated_s.iter_mut().zip(&vf.saturated) {
-                if sat {
-                    *acc += dt;
+            if vf.saturated != [false; 3] {
+                for (acc, &sat) in stats.saturated_s.iter_mut().zip(&vf.saturated) {
+                    if sat {
+                        *acc += dt;
+                    }
                 }
             }
             vf.state = rk4_step(model, &vf.state, &vf.command, dt);
@@ -223,59 +226,77 @@ impl World {
             &self.name,
             &self.frame,
             self.dt_s,
-            self.stats.iter().map(|s| (s.saturated_s, s.peak_speed_mps)),
+            self.stats.iter().map(|s| (s.saturated_s, s.peak_speed_sq.sqrt())),
         )
     }
 
     fn check_divergence(&self) -> Result<(), SimError> {
-        let t_s = self.frame.t_s;
         let b = self.bounds;
+        let (max_speed_sq, max_rate) = (b.max_speed_mps * b.max_speed_mps, b.max_rate_radps);
         for (vehicle, vf) in self.frame.vehicles.iter().enumerate() {
             let s = &vf.state;
-            let fail = |quantity: String| Err(SimError::Diverged { vehicle, t_s, quantity });
-            if let Some(k) = s.eta.iter().chain(s.nu.iter()).position(|x| !x.is_finite()) {
-                return fail(format!("state {} not finite", STATE_NAMES[k]));
-            }
-            let speed = s.nu.fixed_rows::<3>(0).norm();
-            if speed > b.max_speed_mps {
-                return fail(format!("speed {speed:.3} m/s beyond {} m/s", b.max_speed_mps));
-            }
-            let theta = s.eta[4];
-            if theta.abs() > b.max_pitch_rad {
-                return fail(format!(
-                    "pitch {:.2} deg beyond ±{:.2} deg",
-                    theta.to_degrees(),
-                    b.max_pitch_rad.to_degrees()
-                ));
-            }
-            let rate = s.nu.fixed_rows::<3>(3).amax();
-            if rate > b.max_rate_radps {
-                return fail(format!(
-                    "angular rate {:.1} deg/s beyond {:.1} deg/s",
-                    rate.to_degrees(),
-                    b.max_rate_radps.to_degrees()
-                ));
+            // Cheap screen first: a NaN or infinity anywhere makes the sum × 0 a NaN.
+            let sum = s.eta.sum() + s.nu.sum();
+            let speed_sq = s.nu[0] * s.nu[0] + s.nu[1] * s.nu[1] + s.nu[2] * s.nu[2];
+            let rate = s.nu[3].abs().max(s.nu[4].abs()).max(s.nu[5].abs());
+            if (sum * 0.0).is_nan()
+                || speed_sq > max_speed_sq
+                || s.eta[4].abs() > b.max_pitch_rad
+                || rate > max_rate
+            {
+                return Err(self.divergence_reason(vehicle));
             }
         }
         Ok(())
     }
 
+    /// Names what diverged for `vehicle` (called once, on failure).
+    fn divergence_reason(&self, vehicle: usize) -> SimError {
+        let s = &self.frame.vehicles[vehicle].state;
+        let b = self.bounds;
+        let quantity = if let Some(k) = s.eta.iter().chain(s.nu.iter()).position(|x| !x.is_finite())
+        {
+            format!("state {} not finite", STATE_NAMES[k])
+        } else if s.nu.fixed_rows::<3>(0).norm() > b.max_speed_mps {
+            format!(
+                "speed {:.3} m/s beyond {} m/s",
+                s.nu.fixed_rows::<3>(0).norm(),
+                b.max_speed_mps
+            )
+        } else if s.eta[4].abs() > b.max_pitch_rad {
+            format!(
+                "pitch {:.2} deg beyond ±{:.2} deg",
+                s.eta[4].to_degrees(),
+                b.max_pitch_rad.to_degrees()
+            )
+        } else {
+            format!(
+                "angular rate {:.1} deg/s beyond {:.1} deg/s",
+                s.nu.fixed_rows::<3>(3).amax().to_degrees(),
+                b.max_rate_radps.to_degrees()
+            )
+        };
+        SimError::Diverged { vehicle, t_s: self.frame.t_s, quantity }
+    }
+
     fn update_commands(&mut self) {
         let t_s = self.frame.t_s;
         let step = self.frame.step;
+        let wanted = match &self.controller {
+            Controller::OpenLoop(ol) => ol.command_at(t_s),
+        };
         for (vehicle, (vf, model)) in self.frame.vehicles.iter_mut().zip(&self.models).enumerate() {
-            let wanted = match &self.controller {
-                Controller::OpenLoop(ol) => ol.command_at(t_s),
-            };
             let (applied, saturated) = model.saturate(wanted);
-            events::saturation_changes(
-                &mut self.events,
-                step,
-                t_s,
-                vehicle,
-                vf.saturated,
-                saturated,
-            );
+            if saturated != vf.saturated {
+                events::saturation_changes(
+                    &mut self.events,
+                    step,
+                    t_s,
+                    vehicle,
+                    vf.saturated,
+                    saturated,
+                );
+            }
             vf.command = applied;
             vf.saturated = saturated;
         }
@@ -283,7 +304,9 @@ impl World {
 
     fn update_peaks(&mut self) {
         for (vf, stats) in self.frame.vehicles.iter().zip(&mut self.stats) {
-            stats.peak_speed_mps = stats.peak_speed_mps.max(vf.state.nu.fixed_rows::<3>(0).norm());
+            let nu = &vf.state.nu;
+            let speed_sq = nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2];
+            stats.peak_speed_sq = stats.peak_speed_sq.max(speed_sq);
         }
     }
 }
