@@ -22,6 +22,54 @@ pub struct VehicleFrame {
     pub command: Actuators,
     /// Whether (thrust, stern, rudder) were limited.
     pub saturated: [bool; 3],
+    /// Formation quantities (leader, errors, V₂, clearance); `None` under open-loop control.
+    pub formation: Option<FormationFrame>,
+}
+
+/// What the formation controller sees and computes for one vehicle at one instant
+/// (symbols of Li et al.; angles in radians, NED).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FormationFrame {
+    /// Virtual leader position P_d [m].
+    pub leader_m: [f64; 3],
+    /// Leader speed u_ld [m/s].
+    pub leader_u_mps: f64,
+    /// Leader flight-path pitch θ_ld [rad].
+    pub leader_theta_rad: f64,
+    /// Leader course ψ_ld [rad], unwrapped.
+    pub leader_psi_rad: f64,
+    /// Vehicle speed u_l = ‖(u, v, w)‖ [m/s] (Eq. 3).
+    pub u_l_mps: f64,
+    /// Vehicle flight-path pitch θ_l = θ + θ_a [rad] (Eq. 3).
+    pub theta_l_rad: f64,
+    /// Vehicle course ψ_l = ψ + ψ_a [rad] (Eq. 3), unwrapped like ψ.
+    pub psi_l_rad: f64,
+    /// Speed command u^D after the clamp [m/s] (Eq. 9).
+    pub u_d_mps: f64,
+    /// Range to the leader r_e [m] (Eq. 5).
+    pub r_e_m: f64,
+    /// Range error r_e − c [m].
+    pub range_error_m: f64,
+    /// Speed error u_le = u^D − u_l [m/s].
+    pub u_le_mps: f64,
+    /// Pitch error θ_le = θ^D − θ_l [rad].
+    pub theta_le_rad: f64,
+    /// Course error ψ_le = ψ^D − ψ_l, wrapped to (−π, π] [rad].
+    pub psi_le_rad: f64,
+    /// Pitch-rate error e_q = α_q − q [rad/s].
+    pub e_q_radps: f64,
+    /// Yaw-rate error e_r = α_r cos θ − r [rad/s].
+    pub e_r_radps: f64,
+    /// This vehicle's share of V₂, Eq. (25) (including γ_γ Σ f_p).
+    pub v2: f64,
+    /// Smallest clearance to any obstacle [m] (negative inside); +∞ without obstacles.
+    pub clearance_m: f64,
+    /// Bit k set: obstacle k is in this vehicle's sonar memory Ω_i.
+    pub detected_mask: u64,
+    /// Whether the clamp u_min ≤ u^D ≤ u_max is active.
+    pub u_d_clamped: bool,
+    /// Whether the vehicle is declared trapped (Assumption 3: u^D = 0).
+    pub trapped: bool,
 }
 
 /// Every vehicle at one instant.
