@@ -1,12 +1,17 @@
 //! Shoal: formation-control simulation of underactuated torpedo AUVs.
 //!
 //! [`sim`] is the pure numerical core; [`trajectory`] turns its frames into CSV and JSON.
+//! [`engine`] runs sessions on a worker pool, [`server`] serves them over HTTP and WebSocket,
+//! and [`wire`] holds every message type the service sends or receives.
 //! See ARCHITECTURE.md for the map.
 
 // Units are written in brackets in doc comments (`/// Leader pitch θ_ld [rad].`), as the house
 // style asks; rustdoc would read them as links.
 #![allow(rustdoc::broken_intra_doc_links)]
 
+pub mod engine;
 pub mod run;
+pub mod server;
 pub mod sim;
 pub mod trajectory;
+pub mod wire;

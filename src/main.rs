@@ -47,6 +47,24 @@ enum Command {
         /// Preset name.
         name: String,
     },
+    /// Run the simulation service (REST + WebSocket) until SIGINT or SIGTERM.
+    Serve {
+        /// Address to listen on.
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        bind: std::net::SocketAddr,
+        /// Directory for persistent data (not used yet: sessions are kept in memory).
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+        /// Worker threads that step simulations (default: the number of cores).
+        #[arg(long)]
+        workers: Option<usize>,
+        /// Sessions stepped concurrently; more wait as `queued`.
+        #[arg(long, default_value_t = shoal::engine::EngineConfig::default().max_running)]
+        max_running: usize,
+        /// Sessions that may wait for a slot; beyond, submissions get 429.
+        #[arg(long, default_value_t = shoal::engine::EngineConfig::default().max_queued)]
+        max_queued: usize,
+    },
 }
 
 /// Exit codes: 0 success, 1 the run failed (diverged), 2 bad input (document or usage).
@@ -107,7 +125,41 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             println!("{}", named_preset(&name)?.to_json_pretty());
             Ok(ExitCode::SUCCESS)
         }
+        Command::Serve { bind, data_dir, workers, max_running, max_queued } => {
+            serve(bind, data_dir.as_deref(), workers, max_running, max_queued)
+        }
     }
+}
+
+fn serve(
+    bind: std::net::SocketAddr,
+    data_dir: Option<&Path>,
+    workers: Option<usize>,
+    max_running: usize,
+    max_queued: usize,
+) -> Result<ExitCode> {
+    use shoal::server::{ServerConfig, serve_blocking};
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if let Some(dir) = data_dir {
+        tracing::warn!("--data-dir {} ignored: sessions are kept in memory for now", dir.display());
+    }
+    let mut config = ServerConfig { bind, ..ServerConfig::default() };
+    if let Some(n) = workers {
+        if n == 0 {
+            bail!("--workers must be at least 1");
+        }
+        config.engine.workers = n;
+    }
+    config.engine.max_running = max_running.max(1);
+    config.engine.max_queued = max_queued;
+    serve_blocking(config).with_context(|| format!("cannot serve on {bind}"))?;
+    Ok(ExitCode::SUCCESS)
 }
 
 fn named_preset(name: &str) -> Result<Scenario> {

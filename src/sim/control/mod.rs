@@ -1,11 +1,17 @@
 //! Controllers: what turns the vehicles' states into thrust and fin commands.
 //!
-//! `control.kind` selects one: `open_loop` (a schedule) or, later, `formation` (the paper's
+//! `control.kind` selects one: `open_loop` (a schedule) or `formation` (the paper's
 //! controller). Parsing keeps the JSON path of errors inside the chosen kind.
 
+mod command_filter;
+pub mod formation;
 mod open_loop;
+pub mod potential;
 
+pub use command_filter::CommandFilter;
+pub use formation::{Formation, Gains, LeaderMotion, Mode, wrap_angle};
 pub use open_loop::{OpenLoop, OpenLoopEntry};
+pub use potential::Potential;
 
 use serde::de::{self, Deserializer};
 use serde::{Deserialize, Serialize, Serializer};
@@ -15,10 +21,12 @@ use serde::{Deserialize, Serialize, Serializer};
 pub enum Control {
     /// `"kind": "open_loop"`.
     OpenLoop(OpenLoop),
+    /// `"kind": "formation"`: the paper's controller.
+    Formation(Box<Formation>),
 }
 
 /// Names `control.kind` accepts.
-pub const CONTROL_KINDS: &[&str] = &["open_loop"];
+pub const CONTROL_KINDS: &[&str] = &["open_loop", "formation"];
 
 /// Marks an error raised inside a `control` variant, so that the scenario parser can join
 /// the inner JSON path to the outer one: `\u{1}inner.path\u{1}message`.
@@ -43,6 +51,7 @@ impl<'de> Deserialize<'de> for Control {
         let rest = serde_json::Value::Object(map);
         match kind.as_str() {
             "open_loop" => variant(rest).map(Control::OpenLoop),
+            "formation" => variant(rest).map(|f| Control::Formation(Box::new(f))),
             other => Err(nested(
                 "kind",
                 format!("unknown kind `{other}`, expected one of {}", CONTROL_KINDS.join(", ")),
@@ -55,6 +64,7 @@ impl Serialize for Control {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         let (kind, body) = match self {
             Control::OpenLoop(ol) => ("open_loop", serde_json::to_value(ol)),
+            Control::Formation(f) => ("formation", serde_json::to_value(f)),
         };
         let mut body = match body {
             Ok(serde_json::Value::Object(m)) => m,

@@ -16,7 +16,9 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt;
 
-pub use crate::sim::control::{Control, OpenLoop, OpenLoopEntry};
+pub use crate::sim::control::{Control, Formation, OpenLoop, OpenLoopEntry};
+pub use crate::sim::model::PlantKind;
+pub use crate::sim::world::{Cuboid, Cylinder, MotionSegment, Obstacle, Sonar, Sphere, Structure};
 
 /// A whole scenario document.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -43,6 +45,18 @@ pub struct Scenario {
     pub vehicles: Vec<VehicleSpec>,
     /// How the vehicles are driven.
     pub control: Control,
+    /// The virtual structure (one leader per vehicle); required by formation control.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub structure: Option<Structure>,
+    /// Fixed obstacles (at most 64).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub obstacles: Vec<Obstacle>,
+    /// The forward-looking sonar; absent: range 50 m, ±60° azimuth, ±20° elevation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sonar: Option<Sonar>,
+    /// The plant: `six_dof` (default) or the paper's 5-DOF `design_model` (theorem checks).
+    #[serde(default, skip_serializing_if = "is_default_plant")]
+    pub plant: PlantKind,
     /// When a run counts as diverged.
     #[serde(default, skip_serializing_if = "DivergenceLimits::is_default")]
     pub divergence: DivergenceLimits,
@@ -60,6 +74,10 @@ pub struct VehicleSpec {
     pub params: BTreeMap<String, Option<f64>>,
     /// Initial state.
     pub initial: InitialState,
+}
+
+fn is_default_plant(p: &PlantKind) -> bool {
+    *p == PlantKind::SixDof
 }
 
 fn default_model() -> String {

@@ -1,8 +1,11 @@
 //! Range checks that make a run meaningful and safe; every problem is reported with its path.
 
 use super::{FieldError, Scenario, ScenarioError};
-use crate::sim::control::{Control, OpenLoop};
+use crate::sim::control::formation::GainSchedule;
+use crate::sim::control::{Control, Formation, OpenLoop};
+use crate::sim::model::PlantKind;
 use crate::sim::model::{ParamError, VEHICLE_PRESETS, VehicleModel, VehicleParams};
+use crate::sim::world::{Obstacle, Structure};
 
 /// Caps a server or CLI puts on a document, beyond the physics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -128,7 +131,42 @@ impl Scenario {
             check_vehicle(&mut c, i, v);
         }
         match &self.control {
-            Control::OpenLoop(ol) => check_open_loop(&mut c, ol),
+            Control::OpenLoop(ol) => {
+                check_open_loop(&mut c, ol);
+                if self.structure.is_some() {
+                    c.err("structure", "only formation control uses a structure");
+                }
+                if !self.obstacles.is_empty() {
+                    c.err("obstacles", "only formation control uses obstacles");
+                }
+            }
+            Control::Formation(f) => {
+                check_formation(&mut c, f, self.dt_s);
+                match &self.structure {
+                    None => c.err("structure", "formation control needs a structure"),
+                    Some(s) => check_structure(&mut c, s, self.vehicles.len()),
+                }
+            }
+        }
+        check_obstacles(&mut c, &self.obstacles);
+        if let Some(sonar) = &self.sonar {
+            c.positive("sonar.range_m", sonar.range_m);
+            if !(sonar.azimuth_deg > 0.0 && sonar.azimuth_deg <= 180.0) {
+                c.err("sonar.azimuth_deg", "must be in (0, 180] deg");
+            }
+            if !(sonar.elevation_deg > 0.0 && sonar.elevation_deg <= 90.0) {
+                c.err("sonar.elevation_deg", "must be in (0, 90] deg");
+            }
+        }
+        if self.plant == PlantKind::DesignModel {
+            for (i, v) in self.vehicles.iter().enumerate() {
+                if v.initial.attitude_deg[0] != 0.0 || v.initial.rates_dps[0] != 0.0 {
+                    c.err(
+                        format!("vehicles[{i}].initial"),
+                        "the design model has no roll: φ and p must start at 0",
+                    );
+                }
+            }
         }
         if c.errors.is_empty() { Ok(()) } else { Err(ScenarioError { errors: c.errors }) }
     }
@@ -207,6 +245,145 @@ fn check_open_loop(c: &mut Checker, ol: &OpenLoop) {
         for (name, x) in [("stern_deg", e.stern_deg), ("rudder_deg", e.rudder_deg)] {
             if c.finite(&format!("{p}.{name}"), x) && x.abs() > 90.0 {
                 c.err(format!("{p}.{name}"), format!("must be within ±90 deg, got {x}"));
+            }
+        }
+    }
+}
+
+fn check_formation(c: &mut Checker, f: &Formation, dt_s: f64) {
+    let g = &f.gains;
+    let named = [
+        ("k_R", g.k_range),
+        ("k_u", g.k_u),
+        ("k_theta", g.k_theta),
+        ("k_psi", g.k_psi),
+        ("k_q", g.k_q),
+        ("k_r", g.k_r),
+        ("c_m", g.c_m),
+        ("gamma_R", g.gamma_range),
+        ("gamma_u", g.gamma_u),
+        ("gamma_theta", g.gamma_theta),
+        ("gamma_psi", g.gamma_psi),
+        ("gamma_q", g.gamma_q),
+        ("gamma_r", g.gamma_r),
+    ];
+    for (name, x) in named {
+        c.positive(&format!("control.gains.{name}"), x);
+    }
+    if !(g.gamma_gamma.is_finite() && g.gamma_gamma >= 0.0) {
+        c.err("control.gains.gamma_gamma", "must be a finite number ≥ 0");
+    }
+    let p = &f.potential;
+    if c.positive("control.potential.a_m", p.a_m) && !(p.b_m.is_finite() && p.b_m >= p.a_m) {
+        c.err("control.potential.b_m", format!("must be ≥ a_m ({})", p.a_m));
+    }
+    c.positive("control.potential.c", p.c);
+    if !(p.h > 0.0 && p.h < 1.0) {
+        c.err("control.potential.h", "must be in (0, 1)");
+    }
+    if let GainSchedule::Factor(s) = f.gain_schedule {
+        c.positive("control.gain_schedule", s);
+    }
+    if let Some(u) = f.u_min_mps
+        && !(u.is_finite() && u >= 0.0)
+    {
+        c.err("control.u_min_mps", "must be a finite number ≥ 0 or null");
+    }
+    if let Some(u) = f.u_max_mps
+        && c.positive("control.u_max_mps", u)
+        && f.u_min_mps.is_some_and(|lo| lo >= u)
+    {
+        c.err("control.u_max_mps", "must be greater than u_min_mps");
+    }
+    if c.positive("control.command_filter.omega_radps", f.command_filter.omega_radps)
+        && f.command_filter.omega_radps * dt_s > 10.0
+    {
+        c.err(
+            "control.command_filter.omega_radps",
+            "ω·dt beyond 10: the filter cannot be sampled at this dt",
+        );
+    }
+    c.positive("control.command_filter.zeta", f.command_filter.zeta);
+    if let Some(t) = &f.trapped {
+        c.positive("control.trapped.range_m", t.range_m);
+        c.positive("control.trapped.duration_s", t.duration_s);
+    }
+}
+
+fn check_structure(c: &mut Checker, s: &Structure, n_vehicles: usize) {
+    if s.leaders_m.len() != n_vehicles {
+        c.err(
+            "structure.leaders_m",
+            format!(
+                "needs one leader per vehicle: {} leaders for {n_vehicles} vehicles",
+                s.leaders_m.len()
+            ),
+        );
+    }
+    for (i, l) in s.leaders_m.iter().enumerate() {
+        c.finite3(&format!("structure.leaders_m[{i}]"), l);
+    }
+    if s.motion.is_empty() {
+        c.err("structure.motion", "must have at least one segment");
+    }
+    for (k, m) in s.motion.iter().enumerate() {
+        let p = format!("structure.motion[{k}]");
+        if c.finite(&format!("{p}.from_s"), m.from_s) {
+            if k == 0 && m.from_s != 0.0 {
+                c.err(format!("{p}.from_s"), "the first segment must start at 0 s");
+            }
+            if k > 0 && m.from_s <= s.motion[k - 1].from_s {
+                c.err(format!("{p}.from_s"), "motion must be sorted by strictly increasing from_s");
+            }
+        }
+        c.positive(&format!("{p}.speed_mps"), m.speed_mps);
+        if !(m.pitch_deg.is_finite() && m.pitch_deg.abs() < 90.0) {
+            c.err(format!("{p}.pitch_deg"), "must satisfy |pitch| < 90 deg");
+        }
+        if let Some(y) = m.yaw_deg {
+            c.finite(&format!("{p}.yaw_deg"), y);
+        }
+        if let Some(r) = m.yaw_rate_dps {
+            c.finite(&format!("{p}.yaw_rate_dps"), r);
+        }
+    }
+}
+
+/// Most obstacles a scenario may hold (each vehicle's sonar memory is a 64-bit set).
+pub const MAX_OBSTACLES: usize = 64;
+
+fn check_obstacles(c: &mut Checker, obstacles: &[Obstacle]) {
+    if obstacles.len() > MAX_OBSTACLES {
+        c.err("obstacles", format!("at most {MAX_OBSTACLES} obstacles"));
+        return;
+    }
+    for (k, o) in obstacles.iter().enumerate() {
+        match o {
+            Obstacle::Sphere(s) => {
+                let p = format!("obstacles[{k}].sphere");
+                c.finite3(&format!("{p}.center_m"), &s.center_m);
+                c.positive(&format!("{p}.radius_m"), s.radius_m);
+            }
+            Obstacle::Cylinder(cy) => {
+                let p = format!("obstacles[{k}].cylinder");
+                if !cy.center_m.iter().all(|x| x.is_finite()) {
+                    c.err(format!("{p}.center_m"), "expected 2 finite numbers");
+                }
+                c.positive(&format!("{p}.radius_m"), cy.radius_m);
+                if let (Some(top), Some(bottom)) = (cy.z_min_m, cy.z_max_m)
+                    && !(top < bottom)
+                {
+                    c.err(format!("{p}.z_max_m"), "must be greater than z_min_m");
+                }
+            }
+            Obstacle::Box(b) => {
+                let p = format!("obstacles[{k}].box");
+                if c.finite3(&format!("{p}.min_m"), &b.min_m)
+                    && c.finite3(&format!("{p}.max_m"), &b.max_m)
+                    && !(0..3).all(|j| b.min_m[j] < b.max_m[j])
+                {
+                    c.err(format!("{p}.max_m"), "every coordinate must exceed min_m's");
+                }
             }
         }
     }

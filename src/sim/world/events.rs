@@ -30,6 +30,21 @@ pub enum EventKind {
         /// Which actuator.
         actuator: Actuator,
     },
+    /// The vehicle's sonar saw an obstacle for the first time (it joins Ω_i).
+    ObstacleDetected {
+        /// Obstacle index, in scenario order.
+        obstacle: usize,
+    },
+    /// The vehicle touched or entered an obstacle (clearance ≤ 0).
+    CollisionStart,
+    /// The vehicle is clear of every obstacle again.
+    CollisionEnd,
+    /// The clamp u_min ≤ u^D ≤ u_max became active.
+    ClampStart,
+    /// The clamp released.
+    ClampEnd,
+    /// Assumption 3: the vehicle is declared trapped; u^D = 0 from now on.
+    Trapped,
 }
 
 /// An event at step `step` (time `t_s`) of vehicle `vehicle`.

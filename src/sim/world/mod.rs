@@ -2,14 +2,23 @@
 //! (CLI, service, sweep) uses, and everything they show comes out of it.
 
 mod events;
+mod formation;
+mod metrics;
+mod obstacles;
+mod structure;
 mod summary;
 
 pub use events::{Actuator, Event, EventKind};
-pub use summary::{FinalState, Summary, VehicleSummary};
+pub use metrics::{CONVERGED_ANGLE_RAD, CONVERGED_RANGE_M, RateFit, fit_decay_rate};
+pub use obstacles::{Closest, Cuboid, Cylinder, Obstacle, Sonar, Sphere};
+pub use structure::{MotionSegment, Structure, VirtualStructure, spherical};
+pub use summary::{FinalState, FormationSummary, Summary, VehicleSummary};
 
 use crate::sim::control::{Control, OpenLoop};
-use crate::sim::model::{Actuators, VehicleModel, VehicleParams, VehicleState, rk4_step};
+use crate::sim::model::{Actuators, Plant, VehicleModel, VehicleParams, VehicleState};
 use crate::sim::scenario::{Limits, Scenario, ScenarioError};
+use formation::FormationRun;
+use metrics::FormationMetrics;
 use nalgebra::Vector6;
 
 /// What one vehicle looks like at one instant: the state at t and the command computed from it
@@ -104,6 +113,7 @@ pub enum SimError {
 #[derive(Debug, Clone)]
 enum Controller {
     OpenLoop(OpenLoop),
+    Formation(Box<FormationRun>),
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -128,8 +138,10 @@ pub struct World {
     dt_s: f64,
     n_steps: u64,
     record_every_steps: u64,
-    models: Vec<VehicleModel>,
+    plants: Vec<Plant>,
     controller: Controller,
+    /// Formation statistics; `None` under open loop.
+    metrics: Option<FormationMetrics>,
     bounds: Bounds,
     frame: Frame,
     events: Vec<Event>,
@@ -141,7 +153,7 @@ impl World {
     /// command already computed.
     pub fn new(scenario: &Scenario, limits: &Limits) -> Result<Self, ScenarioError> {
         scenario.validate(limits)?;
-        let mut models = Vec::with_capacity(scenario.vehicles.len());
+        let mut plants = Vec::with_capacity(scenario.vehicles.len());
         let mut vehicles = Vec::with_capacity(scenario.vehicles.len());
         for (i, v) in scenario.vehicles.iter().enumerate() {
             let params = VehicleParams::preset(&v.model)
@@ -155,7 +167,7 @@ impl World {
             let model = VehicleModel::new(params).map_err(|e| {
                 ScenarioError::single(format!("vehicles[{i}].params"), e.to_string())
             })?;
-            models.push(model);
+            plants.push(Plant::new(model, scenario.plant));
             let init = &v.initial;
             let [x, y, z] = init.position_m;
             let [phi, theta, psi] = init.attitude_deg.map(f64::to_radians);
@@ -169,18 +181,34 @@ impl World {
                 ..Default::default()
             });
         }
-        let controller = match &scenario.control {
-            Control::OpenLoop(ol) => Controller::OpenLoop(ol.clone()),
+        let n = vehicles.len();
+        let (controller, metrics) = match &scenario.control {
+            Control::OpenLoop(ol) => (Controller::OpenLoop(ol.clone()), None),
+            Control::Formation(f) => {
+                let structure = scenario.structure.as_ref().ok_or_else(|| {
+                    ScenarioError::single("structure", "formation control needs a structure")
+                })?;
+                let run = FormationRun::new(
+                    (**f).clone(),
+                    VirtualStructure::new(structure),
+                    scenario.obstacles.clone(),
+                    scenario.sonar.unwrap_or_default(),
+                    scenario.dt_s,
+                    n,
+                );
+                let metrics = FormationMetrics::new(n, run.n_obstacles(), run.lambda(), structure);
+                (Controller::Formation(Box::new(run)), Some(metrics))
+            }
         };
         let d = &scenario.divergence;
-        let n = vehicles.len();
         let mut world = Self {
             name: scenario.name.clone(),
             dt_s: scenario.dt_s,
             n_steps: scenario.n_steps(),
             record_every_steps: scenario.record_every_steps(),
-            models,
+            plants,
             controller,
+            metrics,
             bounds: Bounds {
                 max_speed_mps: d.max_speed_mps,
                 max_pitch_rad: d.max_pitch_deg.to_radians(),
@@ -232,12 +260,12 @@ impl World {
 
     /// Number of vehicles.
     pub fn n_vehicles(&self) -> usize {
-        self.models.len()
+        self.plants.len()
     }
 
-    /// The vehicle models, in scenario order.
-    pub fn models(&self) -> &[VehicleModel] {
-        &self.models
+    /// The plants (vehicle models), in scenario order.
+    pub fn plants(&self) -> &[Plant] {
+        &self.plants
     }
 
     /// Advances every vehicle by one `dt` with the held commands, then computes the next ones.
@@ -247,8 +275,8 @@ impl World {
         }
         self.events.clear();
         let dt = self.dt_s;
-        for ((vf, model), stats) in
-            self.frame.vehicles.iter_mut().zip(&self.models).zip(&mut self.stats)
+        for ((vf, plant), stats) in
+            self.frame.vehicles.iter_mut().zip(&self.plants).zip(&mut self.stats)
         {
             if vf.saturated != [false; 3] {
                 for (acc, &sat) in stats.saturated_s.iter_mut().zip(&vf.saturated) {
@@ -257,7 +285,7 @@ impl World {
                     }
                 }
             }
-            vf.state = rk4_step(model, &vf.state, &vf.command, dt);
+            vf.state = plant.step(&vf.state, &vf.command, dt);
         }
         self.frame.step += 1;
         // k·dt, not a running sum, so that times do not drift.
@@ -273,8 +301,9 @@ impl World {
         Summary::new(
             &self.name,
             &self.frame,
-            self.dt_s,
             self.stats.iter().map(|s| (s.saturated_s, s.peak_speed_sq.sqrt())),
+            self.metrics.as_ref(),
+            self.dt_s,
         )
     }
 
@@ -330,23 +359,43 @@ impl World {
     fn update_commands(&mut self) {
         let t_s = self.frame.t_s;
         let step = self.frame.step;
-        let wanted = match &self.controller {
-            Controller::OpenLoop(ol) => ol.command_at(t_s),
-        };
-        for (vehicle, (vf, model)) in self.frame.vehicles.iter_mut().zip(&self.models).enumerate() {
-            let (applied, saturated) = model.saturate(wanted);
-            if saturated != vf.saturated {
-                events::saturation_changes(
-                    &mut self.events,
-                    step,
-                    t_s,
-                    vehicle,
-                    vf.saturated,
-                    saturated,
-                );
+        let record = self.is_record_step();
+        match &mut self.controller {
+            Controller::OpenLoop(ol) => {
+                let wanted = ol.command_at(t_s);
+                for (vehicle, (vf, plant)) in
+                    self.frame.vehicles.iter_mut().zip(&self.plants).enumerate()
+                {
+                    apply_command(vf, &plant.model, wanted, &mut self.events, step, t_s, vehicle);
+                }
             }
-            vf.command = applied;
-            vf.saturated = saturated;
+            Controller::Formation(run) => {
+                let metrics = self.metrics.as_mut().expect("formation runs keep metrics");
+                for (vehicle, (vf, plant)) in
+                    self.frame.vehicles.iter_mut().zip(&self.plants).enumerate()
+                {
+                    let update = run.update(vehicle, plant, &vf.state, step, t_s, &mut self.events);
+                    apply_command(
+                        vf,
+                        &plant.model,
+                        update.wanted,
+                        &mut self.events,
+                        step,
+                        t_s,
+                        vehicle,
+                    );
+                    metrics.observe(
+                        vehicle,
+                        t_s,
+                        self.dt_s,
+                        &update.frame,
+                        run.clearances(),
+                        vf.saturated,
+                        record,
+                    );
+                    vf.formation = Some(update.frame);
+                }
+            }
         }
     }
 
@@ -357,6 +406,24 @@ impl World {
             stats.peak_speed_sq = stats.peak_speed_sq.max(speed_sq);
         }
     }
+}
+
+/// Applies the actuator limits to `wanted` and raises saturation events.
+fn apply_command(
+    vf: &mut VehicleFrame,
+    model: &VehicleModel,
+    wanted: Actuators,
+    events: &mut Vec<Event>,
+    step: u64,
+    t_s: f64,
+    vehicle: usize,
+) {
+    let (applied, saturated) = model.saturate(wanted);
+    if saturated != vf.saturated {
+        events::saturation_changes(events, step, t_s, vehicle, vf.saturated, saturated);
+    }
+    vf.command = applied;
+    vf.saturated = saturated;
 }
 
 /// Names of the 12 state components, in (η, ν) order, as in the CSV.

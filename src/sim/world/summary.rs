@@ -1,6 +1,7 @@
 //! The end-of-run summary: per-vehicle final state and statistics.
 
 use super::Frame;
+use super::metrics::{FormationMetrics, RateFit};
 use serde::Serialize;
 
 /// A vehicle's state in the units of the stream (radians).
@@ -33,6 +34,39 @@ pub struct VehicleSummary {
     pub thrust_saturated_s: f64,
     /// Largest ‖(u, v, w)‖ seen [m/s].
     pub peak_speed_mps: f64,
+    /// Formation results; absent under open loop.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub formation: Option<FormationSummary>,
+}
+
+/// One vehicle's formation results.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FormationSummary {
+    /// First instant after which |r_e − c| < 0.1 m and |θ_le|, |ψ_le| < 1° held to the end [s];
+    /// null if not converged at the end.
+    pub converged_s: Option<f64>,
+    /// r_e − c at the end [m].
+    pub final_range_error_m: f64,
+    /// u_le at the end [m/s].
+    pub final_u_le_mps: f64,
+    /// θ_le at the end [rad].
+    pub final_theta_le_rad: f64,
+    /// ψ_le at the end [rad].
+    pub final_psi_le_rad: f64,
+    /// e_q at the end [rad/s].
+    pub final_e_q_radps: f64,
+    /// e_r at the end [rad/s].
+    pub final_e_r_radps: f64,
+    /// Smallest clearance to each obstacle, in scenario order [m] (negative: it went inside).
+    pub min_clearance_m: Vec<f64>,
+    /// Whether the vehicle ever touched an obstacle.
+    pub collided: bool,
+    /// Time the u^D clamp was active [s].
+    pub u_d_clamped_s: f64,
+    /// Whether Assumption 3 declared the vehicle trapped.
+    pub trapped: bool,
+    /// Exponential-rate fit of this vehicle's V₂ (compare with `lambda_per_s`).
+    pub v2_rate: Option<RateFit>,
 }
 
 /// Summary of a run (so far).
@@ -48,14 +82,21 @@ pub struct Summary {
     pub any_fin_saturated: bool,
     /// Per vehicle.
     pub vehicles: Vec<VehicleSummary>,
+    /// λ of Eq. (30) for the gains in force at t = 0 [1/s]; formation runs only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lambda_per_s: Option<f64>,
+    /// Exponential-rate fit of the total V₂ (Eq. 25); formation runs only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub v2_rate: Option<RateFit>,
 }
 
 impl Summary {
     pub(super) fn new(
         name: &str,
         frame: &Frame,
-        _dt_s: f64,
         stats: impl Iterator<Item = ([f64; 3], f64)>,
+        metrics: Option<&FormationMetrics>,
+        dt_s: f64,
     ) -> Self {
         let vehicles: Vec<VehicleSummary> = frame
             .vehicles
@@ -80,6 +121,23 @@ impl Summary {
                     stern_saturated_s: sat[1],
                     rudder_saturated_s: sat[2],
                     peak_speed_mps: peak,
+                    formation: metrics.map(|m| {
+                        let last = &m.vehicles[vehicle].last;
+                        FormationSummary {
+                            converged_s: m.converged_s(vehicle, dt_s),
+                            final_range_error_m: last.range_error_m,
+                            final_u_le_mps: last.u_le_mps,
+                            final_theta_le_rad: last.theta_le_rad,
+                            final_psi_le_rad: last.psi_le_rad,
+                            final_e_q_radps: last.e_q_radps,
+                            final_e_r_radps: last.e_r_radps,
+                            min_clearance_m: m.vehicles[vehicle].min_clearance_m.clone(),
+                            collided: m.vehicles[vehicle].collided,
+                            u_d_clamped_s: m.vehicles[vehicle].clamped_s,
+                            trapped: last.trapped,
+                            v2_rate: m.vehicle_fit(vehicle),
+                        }
+                    }),
                 }
             })
             .collect();
@@ -89,6 +147,8 @@ impl Summary {
             simulated_s: frame.t_s,
             any_fin_saturated: vehicles.iter().any(|v| v.fin_saturated),
             vehicles,
+            lambda_per_s: metrics.map(|m| m.lambda_per_s),
+            v2_rate: metrics.and_then(|m| m.total_fit()),
         }
     }
 }

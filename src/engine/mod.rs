@@ -1,0 +1,536 @@
+//! The simulation engine: a registry of sessions, a dedicated pool of worker threads that step
+//! them in chunks, pacing, cancellation and each session's frame log. No HTTP here (see
+//! `server`), and no simulation on the async runtime's threads: the workers are plain threads.
+//!
+//! Life of a session: `submit` validates the scenario, builds its `World`, records frame 0 and
+//! admits it (or refuses it: queue full, memory budget spent). Admitted sessions wait for one of
+//! `max_running` slots (`queued`), then go round a FIFO: a worker takes one, steps one chunk
+//! (`chunk_vehicle_steps` vehicle-steps, or up to the pace), appends the recorded frames and
+//! events to the session's log, and puts it back at the end of the FIFO, or, if paced and
+//! ahead of its pace, in the timer until its next frame is due. Stepping is wrapped in
+//! `catch_unwind`: a panicking simulation fails its session only.
+
+mod log;
+mod pool;
+mod session;
+mod store;
+
+pub use log::{EndInfo, Entry, FrameLog, LogRead};
+pub use session::{Session, SessionFacts, SessionView};
+
+use crate::sim::scenario::{Limits, Scenario, ScenarioError};
+use crate::sim::world::{Frame, VehicleFrame, World};
+use log::Pending;
+use pool::Scheduler;
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, RwLock, RwLockReadGuard, RwLockWriteGuard};
+use std::thread::JoinHandle;
+use store::{MemoryStore, SessionStore};
+use uuid::Uuid;
+
+/// Where a session is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum SessionStatus {
+    /// Admitted, waiting for a worker slot.
+    Queued,
+    /// Being stepped (or paced, or paused).
+    Running,
+    /// Reached its duration.
+    Completed,
+    /// Cancelled by a client, deleted, or stopped by a shutdown.
+    Cancelled,
+    /// Diverged, or the simulation failed.
+    Failed,
+}
+
+impl SessionStatus {
+    /// Every status, in life order.
+    pub const ALL: [SessionStatus; 5] =
+        [Self::Queued, Self::Running, Self::Completed, Self::Cancelled, Self::Failed];
+
+    /// Whether the session has ended.
+    pub fn is_final(self) -> bool {
+        matches!(self, Self::Completed | Self::Cancelled | Self::Failed)
+    }
+
+    /// The lowercase name used on the wire.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Queued => "queued",
+            Self::Running => "running",
+            Self::Completed => "completed",
+            Self::Cancelled => "cancelled",
+            Self::Failed => "failed",
+        }
+    }
+
+    /// Parses a wire name.
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|st| st.as_str() == s)
+    }
+}
+
+/// Engine settings.
+#[derive(Debug, Clone)]
+pub struct EngineConfig {
+    /// Worker threads that step simulations. Default: the number of cores.
+    pub workers: usize,
+    /// Sessions stepped concurrently (the others wait, `queued`). Default 1024.
+    pub max_running: usize,
+    /// Sessions that may wait for a slot; one more is refused (`429`). Default 4096.
+    pub max_queued: usize,
+    /// Vehicle-steps per chunk (≈ 10 ms of one core for the REMUS model). Default 20 000.
+    pub chunk_vehicle_steps: u64,
+    /// Most memory one session's frame log may take [bytes]; a scenario that would record
+    /// more is refused. Default 256 MiB.
+    pub max_session_log_bytes: usize,
+    /// Memory for all sessions' frame logs [bytes]; finished sessions are evicted (oldest
+    /// first) to make room, and a submission that still does not fit is refused (`429`).
+    /// Default 2 GiB.
+    pub memory_budget_bytes: usize,
+    /// Most sessions kept in the registry, finished ones included (oldest finished evicted
+    /// first). Default 20 000.
+    pub max_sessions: usize,
+    /// Most events kept per session (more are counted, not kept). Default 10 000.
+    pub max_events_per_session: usize,
+    /// Caps on documents (steps, vehicles).
+    pub limits: Limits,
+}
+
+impl Default for EngineConfig {
+    fn default() -> Self {
+        Self {
+            workers: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2),
+            max_running: 1024,
+            max_queued: 4096,
+            chunk_vehicle_steps: 20_000,
+            max_session_log_bytes: 256 << 20,
+            memory_budget_bytes: 2 << 30,
+            max_sessions: 20_000,
+            max_events_per_session: 10_000,
+            limits: Limits::default(),
+        }
+    }
+}
+
+/// Why a submission was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SubmitError {
+    /// The scenario is invalid (every problem with its JSON path).
+    #[error("invalid scenario: {0}")]
+    Invalid(ScenarioError),
+    /// Too many sessions waiting; try again later.
+    #[error("the queue is full ({queued} sessions waiting)")]
+    QueueFull {
+        /// Sessions waiting now.
+        queued: usize,
+        /// Suggested wait [s].
+        retry_after_s: u64,
+    },
+    /// The memory budget for frame logs is spent by live sessions.
+    #[error("the server's memory budget for recorded frames is spent by running sessions")]
+    MemoryFull {
+        /// Suggested wait [s].
+        retry_after_s: u64,
+    },
+    /// The engine is shutting down.
+    #[error("the server is shutting down")]
+    ShuttingDown,
+}
+
+/// Why a control request on a session did nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ControlError {
+    /// No session with that id.
+    #[error("no such session")]
+    NotFound,
+    /// The session has already ended.
+    #[error("the session has already ended")]
+    Ended,
+}
+
+/// Counters the engine keeps for `/metrics`.
+#[derive(Debug, Default)]
+pub struct EngineMetrics {
+    /// Integration steps taken, all sessions.
+    pub steps: AtomicU64,
+    /// Vehicle-steps taken (steps × vehicles).
+    pub vehicle_steps: AtomicU64,
+    /// Frames recorded into logs.
+    pub frames_recorded: AtomicU64,
+    /// Sessions admitted.
+    pub sessions_created: AtomicU64,
+    /// Submissions refused because the queue was full.
+    pub rejected_queue_full: AtomicU64,
+    /// Submissions refused because the memory budget was spent.
+    pub rejected_memory: AtomicU64,
+    /// Submissions refused as invalid.
+    pub rejected_invalid: AtomicU64,
+}
+
+/// A point-in-time view of the engine for `/metrics` and `/readyz`.
+#[derive(Debug, Clone, Default)]
+pub struct EngineStats {
+    /// Sessions in the registry, by status (in `SessionStatus::ALL` order).
+    pub by_status: [usize; 5],
+    /// Sessions waiting for a slot.
+    pub queue_depth: usize,
+    /// Sessions ready to step, waiting for a worker.
+    pub ready_depth: usize,
+    /// Paced sessions asleep until their next frame.
+    pub sleeping: usize,
+    /// Running slots in use.
+    pub slots_used: usize,
+    /// Memory reserved for frame logs [bytes].
+    pub reserved_bytes: usize,
+}
+
+pub(crate) struct EngineInner {
+    pub config: EngineConfig,
+    store: Box<dyn SessionStore>,
+    pub scheduler: Scheduler,
+    pub metrics: EngineMetrics,
+    /// Bytes reserved by sessions in the store; the lock also serializes admission.
+    admission: Mutex<usize>,
+    next_seq: AtomicU64,
+    threads: Mutex<Vec<JoinHandle<()>>>,
+}
+
+/// The engine: cheap to clone, shared by every request handler.
+#[derive(Clone)]
+pub struct Engine {
+    inner: Arc<EngineInner>,
+}
+
+impl std::fmt::Debug for Engine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Engine").field("config", &self.inner.config).finish_non_exhaustive()
+    }
+}
+
+/// Estimated memory of a session's frame log [bytes]: every recorded frame, its entry and
+/// its index.
+pub fn estimate_log_bytes(n_steps: u64, record_every_steps: u64, n_vehicles: usize) -> usize {
+    let n_frames = (n_steps / record_every_steps.max(1)).saturating_add(2) as usize;
+    let per_frame = size_of::<Entry>()
+        + size_of::<usize>() * 3
+        + size_of::<Frame>()
+        + n_vehicles.saturating_mul(size_of::<VehicleFrame>());
+    n_frames.saturating_mul(per_frame)
+}
+
+impl Engine {
+    /// Starts the worker pool and the timer thread.
+    pub fn start(config: EngineConfig) -> Self {
+        let workers = config.workers.max(1);
+        let inner = Arc::new(EngineInner {
+            scheduler: Scheduler::new(config.max_running.max(1)),
+            config,
+            store: Box::new(MemoryStore::default()),
+            metrics: EngineMetrics::default(),
+            admission: Mutex::new(0),
+            next_seq: AtomicU64::new(0),
+            threads: Mutex::new(Vec::new()),
+        });
+        let mut threads = Vec::with_capacity(workers + 1);
+        for i in 0..workers {
+            let engine = inner.clone();
+            let handle = std::thread::Builder::new()
+                .name(format!("shoal-worker-{i}"))
+                .spawn(move || pool::worker_loop(&engine))
+                .expect("spawn a worker thread");
+            threads.push(handle);
+        }
+        let engine = inner.clone();
+        threads.push(
+            std::thread::Builder::new()
+                .name("shoal-timer".into())
+                .spawn(move || engine.scheduler.timer.run(&engine.scheduler))
+                .expect("spawn the timer thread"),
+        );
+        *lock(&inner.threads) = threads;
+        Self { inner }
+    }
+
+    /// The settings in force.
+    pub fn config(&self) -> &EngineConfig {
+        &self.inner.config
+    }
+
+    /// The engine's counters.
+    pub fn metrics(&self) -> &EngineMetrics {
+        &self.inner.metrics
+    }
+
+    /// Validates `scenario`, builds its world and admits it. CPU work (validation and the
+    /// world's construction): call it off the async threads.
+    pub fn submit(&self, scenario: Scenario) -> Result<Arc<Session>, SubmitError> {
+        let engine = &self.inner;
+        let world = World::new(&scenario, &engine.config.limits).map_err(|e| {
+            engine.metrics.rejected_invalid.fetch_add(1, Ordering::Relaxed);
+            SubmitError::Invalid(e)
+        })?;
+        let n_vehicles = world.n_vehicles();
+        let reserved_bytes = self
+            .check_log_size(world.n_steps(), world.record_every_steps(), n_vehicles)
+            .inspect_err(|_| {
+                engine.metrics.rejected_invalid.fetch_add(1, Ordering::Relaxed);
+            })
+            .map_err(SubmitError::Invalid)?;
+        let facts = SessionFacts {
+            scenario_name: scenario.name.clone(),
+            n_vehicles,
+            n_steps: world.n_steps(),
+            dt_s: world.dt_s(),
+            record_every_steps: world.record_every_steps(),
+            realtime_factor: scenario.realtime_factor,
+            reserved_bytes,
+        };
+        let mut first = vec![Pending::Frame(world.frame().clone())];
+        first.extend(world.events().iter().cloned().map(Pending::Event));
+
+        let mut reserved = lock(&engine.admission);
+        {
+            let sched = engine.scheduler.lock();
+            if sched.shutdown {
+                return Err(SubmitError::ShuttingDown);
+            }
+            if sched.waiting.len() >= engine.config.max_queued {
+                engine.metrics.rejected_queue_full.fetch_add(1, Ordering::Relaxed);
+                return Err(SubmitError::QueueFull {
+                    queued: sched.waiting.len(),
+                    retry_after_s: 5,
+                });
+            }
+        }
+        self.evict_for(&mut reserved, reserved_bytes);
+        if *reserved + reserved_bytes > engine.config.memory_budget_bytes
+            || engine.store.len() >= engine.config.max_sessions
+        {
+            engine.metrics.rejected_memory.fetch_add(1, Ordering::Relaxed);
+            return Err(SubmitError::MemoryFull { retry_after_s: 10 });
+        }
+        *reserved += reserved_bytes;
+        let seq = engine.next_seq.fetch_add(1, Ordering::Relaxed);
+        let session = Arc::new(Session::new(
+            Uuid::new_v4(),
+            seq,
+            Arc::new(scenario),
+            world,
+            facts,
+            engine.config.max_events_per_session,
+        ));
+        session.log.append(first);
+        engine.store.insert(session.clone());
+        engine.metrics.sessions_created.fetch_add(1, Ordering::Relaxed);
+        let mut sched = engine.scheduler.lock();
+        engine.scheduler.admit(&mut sched, session.clone());
+        Ok(session)
+    }
+
+    /// Checks a scenario as `submit` would (validation and the frame log's size), without
+    /// admitting it.
+    pub fn check(&self, scenario: &Scenario) -> Result<(), ScenarioError> {
+        scenario.validate(&self.inner.config.limits)?;
+        self.check_log_size(
+            scenario.n_steps(),
+            scenario.record_every_steps(),
+            scenario.vehicles.len(),
+        )
+        .map(|_| ())
+    }
+
+    /// The memory a session's frame log will take [bytes], if within the per-session cap.
+    fn check_log_size(
+        &self,
+        n_steps: u64,
+        record_every_steps: u64,
+        n_vehicles: usize,
+    ) -> Result<usize, ScenarioError> {
+        let bytes = estimate_log_bytes(n_steps, record_every_steps, n_vehicles);
+        let cap = self.inner.config.max_session_log_bytes;
+        if bytes > cap {
+            return Err(ScenarioError::single(
+                "record_every_s",
+                format!(
+                    "recording {} frames of {n_vehicles} vehicles needs about {} MiB, more than \
+                     the {} MiB a session may use; record less often or shorten duration_s",
+                    n_steps / record_every_steps.max(1) + 1,
+                    bytes >> 20,
+                    cap >> 20
+                ),
+            ));
+        }
+        Ok(bytes)
+    }
+
+    /// Evicts finished sessions, oldest first, until `needed` more bytes fit the budget and
+    /// the registry has room for one more.
+    fn evict_for(&self, reserved: &mut usize, needed: usize) {
+        let engine = &self.inner;
+        let fits = |reserved: usize| {
+            reserved + needed <= engine.config.memory_budget_bytes
+                && engine.store.len() < engine.config.max_sessions
+        };
+        if fits(*reserved) {
+            return;
+        }
+        for s in engine.store.list() {
+            if fits(*reserved) {
+                break;
+            }
+            if s.status().is_final() && engine.store.remove(&s.id).is_some() {
+                *reserved = reserved.saturating_sub(s.facts.reserved_bytes);
+            }
+        }
+    }
+
+    /// The session with this id.
+    pub fn get(&self, id: &Uuid) -> Option<Arc<Session>> {
+        self.inner.store.get(id)
+    }
+
+    /// Every session, oldest first.
+    pub fn list(&self) -> Vec<Arc<Session>> {
+        self.inner.store.list()
+    }
+
+    /// Cancels a session (no-op if it has ended). `reason` becomes the end's reason.
+    pub fn cancel(&self, id: &Uuid, reason: &str) -> Result<Arc<Session>, ControlError> {
+        let session = self.get(id).ok_or(ControlError::NotFound)?;
+        self.cancel_session(&session, reason);
+        Ok(session)
+    }
+
+    fn cancel_session(&self, session: &Arc<Session>, reason: &str) {
+        let scheduler = &self.inner.scheduler;
+        session.cancel_requested.store(true, Ordering::Relaxed);
+        let mut inner = session.lock();
+        if inner.status.is_final() {
+            return;
+        }
+        if inner.on_worker {
+            // The worker sees the flag at its next check and ends the session with this reason.
+            inner.reason = Some(reason.to_string());
+            return;
+        }
+        let summary = inner.world.as_ref().map(World::summary);
+        let was_queued = inner.status == SessionStatus::Queued;
+        let was_parked = std::mem::take(&mut inner.parked);
+        session.finish_locked(
+            &mut inner,
+            SessionStatus::Cancelled,
+            Some(reason.to_string()),
+            summary,
+        );
+        drop(inner);
+        if was_queued {
+            scheduler.lock().waiting.retain(|s| !Arc::ptr_eq(s, session));
+        }
+        if was_parked {
+            scheduler.release_slot(session);
+        }
+        // Otherwise it is in the ready FIFO or the timer: its slot is freed when it surfaces.
+    }
+
+    /// Pauses a session: it keeps its slot but is not stepped until resumed.
+    pub fn pause(&self, id: &Uuid) -> Result<Arc<Session>, ControlError> {
+        let session = self.get(id).ok_or(ControlError::NotFound)?;
+        let mut inner = session.lock();
+        if inner.status.is_final() {
+            return Err(ControlError::Ended);
+        }
+        inner.paused = true;
+        drop(inner);
+        Ok(session)
+    }
+
+    /// Resumes a paused session; a paced one keeps its pace from where it stopped.
+    pub fn resume(&self, id: &Uuid) -> Result<Arc<Session>, ControlError> {
+        let session = self.get(id).ok_or(ControlError::NotFound)?;
+        let mut inner = session.lock();
+        if inner.status.is_final() {
+            return Err(ControlError::Ended);
+        }
+        let was_paused = std::mem::take(&mut inner.paused);
+        let was_parked = std::mem::take(&mut inner.parked);
+        if was_paused {
+            inner.pace_anchor = None;
+        }
+        drop(inner);
+        if was_parked {
+            self.inner.scheduler.make_ready(session.clone());
+        }
+        Ok(session)
+    }
+
+    /// Cancels the session if it runs, and removes it from the registry. Clients streaming it
+    /// still receive its end.
+    pub fn delete(&self, id: &Uuid) -> Result<(), ControlError> {
+        let session = self.get(id).ok_or(ControlError::NotFound)?;
+        self.cancel_session(&session, "deleted");
+        let mut reserved = lock(&self.inner.admission);
+        if self.inner.store.remove(id).is_some() {
+            *reserved = reserved.saturating_sub(session.facts.reserved_bytes);
+        }
+        Ok(())
+    }
+
+    /// Counts for `/metrics` and `/readyz`.
+    pub fn stats(&self) -> EngineStats {
+        let mut stats = EngineStats::default();
+        for s in self.inner.store.list() {
+            let i = SessionStatus::ALL.iter().position(|st| *st == s.status()).unwrap_or(0);
+            stats.by_status[i] += 1;
+        }
+        {
+            let sched = self.inner.scheduler.lock();
+            stats.queue_depth = sched.waiting.len();
+            stats.ready_depth = sched.ready.len();
+            stats.slots_used = sched.slots_used;
+        }
+        stats.sleeping = self.inner.scheduler.timer.len();
+        stats.reserved_bytes = *lock(&self.inner.admission);
+        stats
+    }
+
+    /// Whether the engine accepts work (not shutting down, workers alive).
+    pub fn is_ready(&self) -> bool {
+        !self.inner.scheduler.lock().shutdown
+            && lock(&self.inner.threads).iter().all(|t| !t.is_finished())
+    }
+
+    /// Stops accepting sessions, cancels every live one (their streams end with `cancelled`),
+    /// and stops the threads once their current chunk is done.
+    pub fn shutdown(&self) {
+        for s in self.list() {
+            self.cancel_session(&s, "server shutting down");
+        }
+        // Sessions on a worker end at its next cancel check; give them a moment.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+        while std::time::Instant::now() < deadline
+            && self.list().iter().any(|s| !s.status().is_final())
+        {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        self.inner.scheduler.shutdown();
+        let threads = std::mem::take(&mut *lock(&self.inner.threads));
+        for t in threads {
+            let _ = t.join();
+        }
+    }
+}
+
+pub(crate) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+pub(crate) fn read<T>(l: &RwLock<T>) -> RwLockReadGuard<'_, T> {
+    l.read().unwrap_or_else(|e| e.into_inner())
+}
+
+pub(crate) fn write<T>(l: &RwLock<T>) -> RwLockWriteGuard<'_, T> {
+    l.write().unwrap_or_else(|e| e.into_inner())
+}

@@ -1,0 +1,195 @@
+//! One session: its scenario, its world between chunks, its status and its frame log.
+
+use super::SessionStatus;
+use super::log::{EndInfo, FrameLog};
+use crate::sim::scenario::Scenario;
+use crate::sim::world::{Summary, World};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Instant, SystemTime};
+use uuid::Uuid;
+
+/// Facts about a session fixed at admission.
+#[derive(Debug, Clone)]
+pub struct SessionFacts {
+    /// Scenario name.
+    pub scenario_name: String,
+    /// Number of vehicles.
+    pub n_vehicles: usize,
+    /// Total steps.
+    pub n_steps: u64,
+    /// Integration step [s].
+    pub dt_s: f64,
+    /// Steps between recorded frames.
+    pub record_every_steps: u64,
+    /// Pace as a multiple of real time; `None`: as fast as possible.
+    pub realtime_factor: Option<f64>,
+    /// Memory reserved for the frame log [bytes] (admission control's estimate).
+    pub reserved_bytes: usize,
+}
+
+/// Mutable state, behind one lock.
+#[derive(Debug)]
+pub(crate) struct Inner {
+    pub status: SessionStatus,
+    /// The world between chunks; `None` while a worker steps it, or after the end.
+    pub world: Option<World>,
+    /// Whether a worker holds the world now.
+    pub on_worker: bool,
+    /// Paused by a client: the scheduler parks the session instead of stepping it.
+    pub paused: bool,
+    /// Parked (paused and out of every queue); resuming re-queues it.
+    pub parked: bool,
+    pub started: Option<(SystemTime, Instant)>,
+    pub finished: Option<(SystemTime, Instant)>,
+    /// Instant that simulated t = 0 corresponds to, for paced sessions.
+    pub pace_anchor: Option<Instant>,
+    pub reason: Option<String>,
+    pub summary: Option<Summary>,
+}
+
+/// A session of the registry.
+#[derive(Debug)]
+pub struct Session {
+    /// Session id.
+    pub id: Uuid,
+    /// Creation order.
+    pub(crate) seq: u64,
+    /// The scenario as submitted.
+    pub scenario: Arc<Scenario>,
+    /// Facts fixed at admission.
+    pub facts: SessionFacts,
+    /// When the session was created.
+    pub created: SystemTime,
+    pub(crate) cancel_requested: AtomicBool,
+    pub(crate) progress_step: AtomicU64,
+    /// Whether the session occupies a running slot of the scheduler.
+    pub(crate) holds_slot: AtomicBool,
+    pub(crate) inner: Mutex<Inner>,
+    /// The frame log every client reads.
+    pub log: FrameLog,
+}
+
+/// A consistent snapshot of a session for the REST API.
+#[derive(Debug, Clone)]
+pub struct SessionView {
+    /// Session id.
+    pub id: Uuid,
+    /// Status now.
+    pub status: SessionStatus,
+    /// Whether a client paused it.
+    pub paused: bool,
+    /// Facts fixed at admission.
+    pub facts: SessionFacts,
+    /// Steps done.
+    pub step: u64,
+    /// Recorded frames so far.
+    pub frames_recorded: u64,
+    /// Creation time.
+    pub created: SystemTime,
+    /// Start of the first chunk.
+    pub started: Option<SystemTime>,
+    /// End time.
+    pub finished: Option<SystemTime>,
+    /// Wall time from start to end (or to now while running) [s].
+    pub wall_s: Option<f64>,
+    /// Why it failed or was cancelled.
+    pub reason: Option<String>,
+    /// The summary, once the session has ended.
+    pub summary: Option<Summary>,
+}
+
+impl Session {
+    pub(crate) fn new(
+        id: Uuid,
+        seq: u64,
+        scenario: Arc<Scenario>,
+        world: World,
+        facts: SessionFacts,
+        max_events: usize,
+    ) -> Self {
+        Self {
+            id,
+            seq,
+            scenario,
+            facts,
+            created: SystemTime::now(),
+            cancel_requested: AtomicBool::new(false),
+            progress_step: AtomicU64::new(0),
+            holds_slot: AtomicBool::new(false),
+            inner: Mutex::new(Inner {
+                status: SessionStatus::Queued,
+                world: Some(world),
+                on_worker: false,
+                paused: false,
+                parked: false,
+                started: None,
+                finished: None,
+                pace_anchor: None,
+                reason: None,
+                summary: None,
+            }),
+            log: FrameLog::new(max_events),
+        }
+    }
+
+    pub(crate) fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Status now.
+    pub fn status(&self) -> SessionStatus {
+        self.lock().status
+    }
+
+    /// A snapshot for the API.
+    pub fn view(&self) -> SessionView {
+        let inner = self.lock();
+        let wall_s = inner.started.map(|(_, t0)| match inner.finished {
+            Some((_, t1)) => t1.duration_since(t0).as_secs_f64(),
+            None => t0.elapsed().as_secs_f64(),
+        });
+        SessionView {
+            id: self.id,
+            status: inner.status,
+            paused: inner.paused,
+            facts: self.facts.clone(),
+            step: self.progress_step.load(Ordering::Relaxed),
+            frames_recorded: self.log.n_frames(),
+            created: self.created,
+            started: inner.started.map(|(s, _)| s),
+            finished: inner.finished.map(|(s, _)| s),
+            wall_s,
+            reason: inner.reason.clone(),
+            summary: inner.summary.clone(),
+        }
+    }
+
+    /// Records the end under the held lock and closes the log. Returns whether this call ended
+    /// the session (false if it had already ended).
+    pub(crate) fn finish_locked(
+        &self,
+        inner: &mut Inner,
+        status: SessionStatus,
+        reason: Option<String>,
+        summary: Option<Summary>,
+    ) -> bool {
+        if inner.status.is_final() {
+            return false;
+        }
+        inner.status = status;
+        inner.reason = reason.clone();
+        inner.summary = summary.clone();
+        inner.world = None;
+        let now = (SystemTime::now(), Instant::now());
+        inner.finished = Some(now);
+        if inner.started.is_none() {
+            inner.started = Some(now);
+        }
+        if let Some(s) = &summary {
+            self.progress_step.store(s.steps, Ordering::Relaxed);
+        }
+        self.log.finish(EndInfo { status, reason, summary });
+        true
+    }
+}

@@ -1,0 +1,213 @@
+//! The one error type of the HTTP API, written as `application/problem+json` (RFC 9457), and
+//! the middleware that makes every error response one (with the request id and path).
+
+use crate::engine::{ControlError, SubmitError};
+use crate::sim::scenario::ScenarioError;
+use crate::wire::{FieldProblem, Problem};
+use axum::body::Body;
+use axum::extract::Request;
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+
+/// Media type of problem bodies.
+pub const PROBLEM_JSON: &str = "application/problem+json";
+
+/// Everything a request can fail with. Each variant maps to one status in `status()`.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    /// Malformed request: bad JSON syntax, bad query parameter, not a WebSocket upgrade.
+    #[error("{0}")]
+    BadRequest(String),
+    /// A well-formed document that is not a valid scenario (each problem with its path).
+    #[error("invalid scenario: {0}")]
+    InvalidScenario(ScenarioError),
+    /// No such resource.
+    #[error("{0}")]
+    NotFound(String),
+    /// The request does not apply to the resource's state.
+    #[error("{0}")]
+    Conflict(String),
+    /// The body is larger than the limit.
+    #[error("the request body exceeds the limit of {limit_bytes} bytes")]
+    PayloadTooLarge {
+        /// The limit [bytes].
+        limit_bytes: usize,
+    },
+    /// Admission control refused the session; retry later.
+    #[error("{detail}")]
+    TooManyRequests {
+        /// Why.
+        detail: String,
+        /// Seconds to wait (`Retry-After`).
+        retry_after_s: u64,
+    },
+    /// The server is shutting down or not ready.
+    #[error("{0}")]
+    Unavailable(String),
+    /// A bug; the detail goes to the log, never to the client.
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+impl ApiError {
+    /// HTTP status of each variant.
+    pub fn status(&self) -> StatusCode {
+        match self {
+            Self::BadRequest(_) => StatusCode::BAD_REQUEST,
+            Self::InvalidScenario(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            Self::NotFound(_) => StatusCode::NOT_FOUND,
+            Self::Conflict(_) => StatusCode::CONFLICT,
+            Self::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+            Self::TooManyRequests { .. } => StatusCode::TOO_MANY_REQUESTS,
+            Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+
+    fn kind(&self) -> &'static str {
+        match self {
+            Self::BadRequest(_) => "bad-request",
+            Self::InvalidScenario(_) => "invalid-scenario",
+            Self::NotFound(_) => "not-found",
+            Self::Conflict(_) => "conflict",
+            Self::PayloadTooLarge { .. } => "payload-too-large",
+            Self::TooManyRequests { .. } => "too-many-requests",
+            Self::Unavailable(_) => "unavailable",
+            Self::Internal(_) => "internal",
+        }
+    }
+
+    /// The problem body of this error.
+    pub fn problem(&self) -> Problem {
+        let status = self.status();
+        let (detail, errors) = match self {
+            Self::InvalidScenario(e) => (
+                format!("the scenario has {} problem(s): {e}", e.errors.len()),
+                Some(
+                    e.errors
+                        .iter()
+                        .map(|f| FieldProblem { path: f.path.clone(), message: f.message.clone() })
+                        .collect(),
+                ),
+            ),
+            Self::Internal(_) => ("the server failed; the request id identifies it in the log".into(), None),
+            other => (other.to_string(), None),
+        };
+        Problem {
+            kind: problem_type(self.kind()),
+            title: status.canonical_reason().unwrap_or("Error").to_string(),
+            status: status.as_u16(),
+            detail,
+            instance: None,
+            request_id: None,
+            errors,
+        }
+    }
+}
+
+/// The `type` URI of a kind of problem.
+pub fn problem_type(kind: &str) -> String {
+    format!("urn:shoal:problem:{kind}")
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        if let Self::Internal(detail) = &self {
+            tracing::error!("internal error: {detail}");
+        }
+        let mut response = problem_response(&self.problem());
+        if let Self::TooManyRequests { retry_after_s, .. } = &self {
+            response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(*retry_after_s));
+        }
+        response
+    }
+}
+
+fn problem_response(problem: &Problem) -> Response {
+    let body = serde_json::to_vec(problem).unwrap_or_default();
+    let status = StatusCode::from_u16(problem.status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
+    (status, [(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON))], body).into_response()
+}
+
+impl From<SubmitError> for ApiError {
+    fn from(e: SubmitError) -> Self {
+        match e {
+            SubmitError::Invalid(e) => Self::InvalidScenario(e),
+            SubmitError::QueueFull { retry_after_s, .. } | SubmitError::MemoryFull { retry_after_s } => {
+                Self::TooManyRequests { detail: e.to_string(), retry_after_s }
+            }
+            SubmitError::ShuttingDown => Self::Unavailable(e.to_string()),
+        }
+    }
+}
+
+impl ApiError {
+    /// The error for a control request on session `id`.
+    pub fn control(e: ControlError, id: &str) -> Self {
+        match e {
+            ControlError::NotFound => Self::NotFound(format!("no session `{id}`")),
+            ControlError::Ended => Self::Conflict(format!("session `{id}` has already ended")),
+        }
+    }
+}
+
+/// Middleware: every error response leaves as problem+json with `instance` and `request_id`,
+/// whoever produced it (a handler, a rejection, the timeout, the body limit, a panic).
+pub async fn problem_details(request: Request, next: Next) -> Response {
+    let request_id = request
+        .headers()
+        .get("x-request-id")
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_string);
+    let path = request.uri().path().to_string();
+    let response = next.run(request).await;
+    let status = response.status();
+    if !(status.is_client_error() || status.is_server_error()) {
+        return response;
+    }
+    let is_problem = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(PROBLEM_JSON.as_bytes()));
+    let (mut parts, body) = response.into_parts();
+    let mut problem = if is_problem {
+        let bytes = axum::body::to_bytes(body, 1 << 20).await.unwrap_or_default();
+        serde_json::from_slice::<Problem>(&bytes).ok()
+    } else {
+        None
+    }
+    .unwrap_or_else(|| {
+        let kind = match status {
+            StatusCode::NOT_FOUND => "not-found",
+            StatusCode::METHOD_NOT_ALLOWED => "method-not-allowed",
+            StatusCode::PAYLOAD_TOO_LARGE => "payload-too-large",
+            StatusCode::REQUEST_TIMEOUT => "timeout",
+            StatusCode::UNSUPPORTED_MEDIA_TYPE => "unsupported-media-type",
+            s if s.is_server_error() => "internal",
+            _ => "bad-request",
+        };
+        let detail = match status {
+            StatusCode::NOT_FOUND => format!("no resource at `{path}`"),
+            StatusCode::METHOD_NOT_ALLOWED => format!("`{path}` does not take this method"),
+            StatusCode::REQUEST_TIMEOUT => "the request took too long".to_string(),
+            s if s.is_server_error() => "the server failed; the request id identifies it in the log".to_string(),
+            s => s.canonical_reason().unwrap_or("bad request").to_lowercase(),
+        };
+        Problem {
+            kind: problem_type(kind),
+            title: status.canonical_reason().unwrap_or("Error").to_string(),
+            status: status.as_u16(),
+            detail,
+            instance: None,
+            request_id: None,
+            errors: None,
+        }
+    });
+    problem.instance = Some(path);
+    problem.request_id = request_id;
+    let body = serde_json::to_vec(&problem).unwrap_or_default();
+    parts.headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
+    parts.headers.remove(header::CONTENT_LENGTH);
+    Response::from_parts(parts, Body::from(body))
+}

@@ -1,0 +1,233 @@
+//! The HTTP and WebSocket service over the engine (axum + tower-http). `app(state)` builds the
+//! router (tests drive it directly); `serve` binds and runs it until a shutdown signal.
+//!
+//! Layers, outermost first: request id (set, then echoed in `x-request-id`), tracing, metrics,
+//! problem details (every error leaves as `application/problem+json`), panic catching; and on
+//! the REST routes only (not the stream), a request timeout.
+
+mod error;
+mod extract;
+mod metrics;
+mod openapi;
+mod routes;
+mod ws;
+
+pub use error::{ApiError, PROBLEM_JSON};
+pub use metrics::ServerMetrics;
+pub use openapi::{ApiDoc, openapi_json};
+
+use crate::engine::{Engine, EngineConfig};
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use axum::http::{HeaderName, StatusCode, header};
+use axum::response::IntoResponse;
+use axum::routing::{get, post};
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::TraceLayer;
+
+/// Service settings (from `shoal serve`'s flags).
+#[derive(Debug, Clone)]
+pub struct ServerConfig {
+    /// Address to listen on. Default `127.0.0.1:8080`.
+    pub bind: SocketAddr,
+    /// The engine's settings.
+    pub engine: EngineConfig,
+    /// Largest request body [bytes]. Default 1 MiB.
+    pub body_limit_bytes: usize,
+    /// Time limit of a REST request (not of a stream). Default 30 s.
+    pub request_timeout: Duration,
+    /// Frames a stream client may fall behind before frames are skipped. Default 1000.
+    pub default_max_lag: u64,
+    /// How long shutdown waits for streams to close. Default 5 s.
+    pub shutdown_grace: Duration,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            engine: EngineConfig::default(),
+            body_limit_bytes: 1 << 20,
+            request_timeout: Duration::from_secs(30),
+            default_max_lag: 1000,
+            shutdown_grace: Duration::from_secs(5),
+        }
+    }
+}
+
+/// What every handler shares.
+#[derive(Clone)]
+pub struct AppState {
+    /// The engine.
+    pub engine: Engine,
+    /// Settings.
+    pub config: Arc<ServerConfig>,
+    /// HTTP and stream counters.
+    pub metrics: Arc<ServerMetrics>,
+    /// Becomes `true` when the server begins to shut down; streams close on it.
+    pub shutdown: Arc<watch::Sender<bool>>,
+}
+
+impl AppState {
+    /// State over a running engine.
+    pub fn new(engine: Engine, config: ServerConfig) -> Self {
+        Self {
+            engine,
+            config: Arc::new(config),
+            metrics: Arc::new(ServerMetrics::default()),
+            shutdown: Arc::new(watch::Sender::new(false)),
+        }
+    }
+
+    /// Whether shutdown has begun.
+    pub fn is_shutting_down(&self) -> bool {
+        *self.shutdown.borrow()
+    }
+}
+
+/// The whole router.
+pub fn app(state: AppState) -> Router {
+    let x_request_id = HeaderName::from_static("x-request-id");
+    let rest = Router::new()
+        .route("/api/v1/sessions", post(routes::create_session).get(routes::list_sessions))
+        .route("/api/v1/sessions/{id}", get(routes::get_session).delete(routes::delete_session))
+        .route("/api/v1/sessions/{id}/cancel", post(routes::cancel_session))
+        .route("/api/v1/sessions/{id}/pause", post(routes::pause_session))
+        .route("/api/v1/sessions/{id}/resume", post(routes::resume_session))
+        .route("/api/v1/sessions/{id}/trajectory", get(routes::get_trajectory))
+        .route("/api/v1/presets", get(routes::list_presets))
+        .route("/api/v1/presets/{name}", get(routes::get_preset))
+        .route("/api/v1/scenarios/validate", post(routes::validate_scenario))
+        .route("/api/v1/openapi.json", get(openapi_handler))
+        .route("/healthz", get(routes::healthz))
+        .route("/readyz", get(routes::readyz))
+        .route("/metrics", get(routes::metrics))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::REQUEST_TIMEOUT,
+            state.config.request_timeout,
+        ));
+    let streams = Router::new().route("/api/v1/sessions/{id}/stream", get(ws::stream));
+    rest.merge(streams)
+        .fallback(routes::not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(DefaultBodyLimit::max(state.config.body_limit_bytes))
+        .layer(CatchPanicLayer::new())
+        .layer(axum::middleware::from_fn(error::problem_details))
+        .layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))
+        .layer(TraceLayer::new_for_http())
+        .layer(PropagateRequestIdLayer::new(x_request_id.clone()))
+        .layer(SetRequestIdLayer::new(x_request_id, MakeRequestUuid))
+        .with_state(state)
+}
+
+async fn openapi_handler() -> impl IntoResponse {
+    ([(header::CONTENT_TYPE, "application/json")], openapi_json())
+}
+
+async fn method_not_allowed() -> impl IntoResponse {
+    StatusCode::METHOD_NOT_ALLOWED
+}
+
+/// A server bound to its address, not yet running.
+pub struct Server {
+    listener: TcpListener,
+    state: AppState,
+}
+
+impl Server {
+    /// Starts the engine and binds `config.bind` (port 0 picks a free port).
+    pub async fn bind(config: ServerConfig) -> std::io::Result<Self> {
+        let listener = TcpListener::bind(config.bind).await?;
+        let engine = Engine::start(config.engine.clone());
+        Ok(Self { listener, state: AppState::new(engine, config) })
+    }
+
+    /// The bound address.
+    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.listener.local_addr()
+    }
+
+    /// The shared state (engine, metrics).
+    pub fn state(&self) -> &AppState {
+        &self.state
+    }
+
+    /// Serves until `signal` completes, then shuts down gracefully: stop admitting, cancel the
+    /// live sessions (their streams end with `end`/`cancelled`), close the sockets with 1001,
+    /// wait for in-flight requests, stop the workers.
+    pub async fn run(self, signal: impl Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
+        let Self { listener, state } = self;
+        let app = app(state.clone());
+        let (done_tx, done_rx) = tokio::sync::oneshot::channel::<()>();
+        let st = state.clone();
+        let graceful = async move {
+            signal.await;
+            tracing::info!("shutting down");
+            st.shutdown.send_replace(true);
+            let _ = done_tx.send(());
+        };
+        let server = axum::serve(listener, app).with_graceful_shutdown(graceful);
+        let grace = state.config.shutdown_grace;
+        let hard_stop = async move {
+            let _ = done_rx.await;
+            tokio::time::sleep(grace).await;
+        };
+        tokio::select! {
+            r = server => r?,
+            () = hard_stop => tracing::warn!("connections still open after {grace:?}; stopping anyway"),
+        }
+        // Streams see the flag and close; give them the grace period.
+        let deadline = tokio::time::Instant::now() + grace;
+        while state.metrics.ws_clients.load(Ordering::Relaxed) > 0
+            && tokio::time::Instant::now() < deadline
+        {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let engine = state.engine.clone();
+        let _ = tokio::task::spawn_blocking(move || engine.shutdown()).await;
+        Ok(())
+    }
+}
+
+/// Resolves on SIGINT or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {}
+        () = term => {}
+    }
+}
+
+/// `shoal serve`: builds the async runtime, serves until SIGINT/SIGTERM.
+pub fn serve_blocking(config: ServerConfig) -> std::io::Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().thread_name("shoal-io").build()?;
+    runtime.block_on(async move {
+        let server = Server::bind(config).await?;
+        let addr = server.local_addr()?;
+        tracing::info!(%addr, workers = server.state().engine.config().workers, "listening");
+        eprintln!("shoal: listening on http://{addr}");
+        server.run(shutdown_signal()).await
+    })
+}

@@ -1,0 +1,81 @@
+//! The OpenAPI document, generated from the handlers' annotations. `api/openapi.json` is this
+//! document, committed; `tests/service.rs` fails when they differ (regenerate with
+//! `UPDATE_OPENAPI=1 cargo test --test service`).
+
+use super::{routes, ws};
+use crate::engine::SessionStatus;
+use crate::wire;
+use utoipa::OpenApi;
+
+/// The service's API.
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "Shoal simulation service",
+        description = "Formation-control simulations of underactuated AUVs as sessions: submit a \
+            scenario, stream its frames over a WebSocket, fetch its status, summary and \
+            trajectory. Errors are application/problem+json (RFC 9457). The WebSocket messages \
+            are documented in api/README.md.",
+        license(name = "see repository"),
+    ),
+    paths(
+        routes::create_session,
+        routes::list_sessions,
+        routes::get_session,
+        routes::cancel_session,
+        routes::pause_session,
+        routes::resume_session,
+        routes::delete_session,
+        routes::get_trajectory,
+        ws::stream,
+        routes::list_presets,
+        routes::get_preset,
+        routes::validate_scenario,
+        routes::healthz,
+        routes::readyz,
+        routes::metrics,
+    ),
+    components(schemas(
+        SessionStatus,
+        wire::SessionInfo,
+        wire::SessionPage,
+        wire::Progress,
+        wire::SessionLinks,
+        wire::PresetList,
+        wire::PresetItem,
+        wire::ValidationOk,
+        wire::Health,
+        wire::Problem,
+        wire::FieldProblem,
+        wire::Encoding,
+        wire::HelloMsg,
+        wire::FrameMsgOwned,
+        wire::VehicleMsg,
+        wire::ErrorsMsg,
+        wire::LeaderMsg,
+        wire::ActuatorsMsg,
+        wire::SaturatedMsg,
+        wire::GapMsg,
+        wire::EndMsg,
+        wire::AckMsg,
+        wire::ClientMsg,
+        routes::ScenarioDocument,
+        routes::TrajectoryFormat,
+    )),
+    tags(
+        (name = "sessions", description = "Simulation sessions and their streams"),
+        (name = "presets", description = "Built-in scenarios"),
+        (name = "scenarios", description = "Scenario documents"),
+        (name = "operations", description = "Health, readiness, metrics"),
+    )
+)]
+pub struct ApiDoc;
+
+/// The document as pretty JSON with a final newline (the committed file's exact bytes).
+pub fn openapi_json() -> String {
+    let mut doc = ApiDoc::openapi();
+    doc.info.version = env!("CARGO_PKG_VERSION").to_string();
+    let mut text = doc.to_pretty_json().unwrap_or_default();
+    text.push('\n');
+    text
+}

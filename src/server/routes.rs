@@ -1,0 +1,345 @@
+//! The REST handlers. Each is thin: extract, call the engine (CPU work in `spawn_blocking`),
+//! answer with a `wire` type or an `ApiError`.
+
+use super::AppState;
+use super::error::ApiError;
+use super::extract::{ApiQuery, Body, SessionId, truncate};
+use crate::engine::{Session, SessionStatus};
+use crate::sim::scenario::{Scenario, parse_scenario, preset, preset_names};
+use crate::trajectory::Trajectory;
+use crate::wire::{
+    Health, PresetItem, PresetList, Problem, SessionInfo, SessionPage, ValidationOk,
+};
+use axum::Json;
+use axum::extract::{Path, State};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Deserialize;
+use std::sync::Arc;
+use utoipa::{IntoParams, ToSchema};
+
+/// A scenario document (see README, "Scenario documents"; unknown fields are refused).
+pub struct ScenarioDocument;
+
+impl utoipa::PartialSchema for ScenarioDocument {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        utoipa::openapi::ObjectBuilder::new()
+            .description(Some(
+                "A scenario document: `name`, `duration_s`, `dt_s`, `record_every_s`, \
+                 `realtime_factor`, `vehicles`, `control`, ... (README, \"Scenario documents\"). \
+                 Unknown fields are refused.",
+            ))
+            .into()
+    }
+}
+
+impl ToSchema for ScenarioDocument {}
+
+/// Runs CPU work off the async threads.
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| ApiError::Internal(format!("blocking task failed: {e}")))
+}
+
+/// Parses a body as a scenario: syntax errors are 400, everything else 422 with JSON paths.
+fn parse_body(body: &[u8]) -> Result<Scenario, ApiError> {
+    if body.iter().all(u8::is_ascii_whitespace) {
+        return Err(ApiError::BadRequest("the body is empty; send a scenario document".into()));
+    }
+    let text = std::str::from_utf8(body)
+        .map_err(|e| ApiError::BadRequest(format!("the body is not UTF-8: {e}")))?;
+    if let Err(e) = serde_json::from_str::<serde::de::IgnoredAny>(text) {
+        return Err(ApiError::BadRequest(format!("the body is not JSON: {e}")));
+    }
+    parse_scenario(text).map_err(ApiError::InvalidScenario)
+}
+
+fn info(session: &Session, with_summary: bool) -> SessionInfo {
+    SessionInfo::from_view(&session.view(), with_summary)
+}
+
+/// Submit a scenario: a new session, queued at once.
+#[utoipa::path(post, path = "/api/v1/sessions", tag = "sessions",
+    request_body(content = ScenarioDocument, content_type = "application/json",
+        description = "A scenario document; its `realtime_factor` paces the session."),
+    responses(
+        (status = 201, description = "Admitted; `Location` names the session.", body = SessionInfo,
+            headers(("location" = String, description = "The session's URL"))),
+        (status = 400, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body too large", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid scenario; `errors` lists each problem with its JSON path",
+            body = Problem, content_type = "application/problem+json"),
+        (status = 429, description = "Queue full or memory budget spent; see `Retry-After`",
+            body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Shutting down", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn create_session(State(state): State<AppState>, Body(body): Body) -> Result<Response, ApiError> {
+    let engine = state.engine.clone();
+    let session = blocking(move || -> Result<Arc<Session>, ApiError> {
+        let scenario = parse_body(&body)?;
+        Ok(engine.submit(scenario)?)
+    })
+    .await??;
+    let info = info(&session, false);
+    let location = HeaderValue::from_str(&info.links.self_)
+        .map_err(|e| ApiError::Internal(format!("location header: {e}")))?;
+    Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(info)).into_response())
+}
+
+/// Paging and filter of the session list.
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct ListParams {
+    /// Only sessions with this status.
+    pub status: Option<SessionStatus>,
+    /// Page size (default 50, at most 1000).
+    pub limit: Option<usize>,
+    /// Sessions to skip (default 0).
+    pub offset: Option<usize>,
+}
+
+/// List sessions, oldest first, a page at a time.
+#[utoipa::path(get, path = "/api/v1/sessions", tag = "sessions", params(ListParams),
+    responses(
+        (status = 200, description = "A page of sessions", body = SessionPage),
+        (status = 400, description = "Bad query", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn list_sessions(
+    State(state): State<AppState>,
+    ApiQuery(q): ApiQuery<ListParams>,
+) -> Result<Json<SessionPage>, ApiError> {
+    let limit = q.limit.unwrap_or(50);
+    if limit == 0 || limit > 1000 {
+        return Err(ApiError::BadRequest(format!("limit must be in 1..=1000, got {limit}")));
+    }
+    let offset = q.offset.unwrap_or(0);
+    let all: Vec<_> = state
+        .engine
+        .list()
+        .into_iter()
+        .filter(|s| q.status.is_none_or(|st| s.status() == st))
+        .collect();
+    let total = all.len();
+    let sessions: Vec<SessionInfo> =
+        all.iter().skip(offset).take(limit).map(|s| info(s, false)).collect();
+    let next_offset = (offset.saturating_add(sessions.len()) < total).then(|| offset + sessions.len());
+    Ok(Json(SessionPage { sessions, total, offset, limit, next_offset }))
+}
+
+fn find(state: &AppState, id: &uuid::Uuid) -> Result<Arc<Session>, ApiError> {
+    state.engine.get(id).ok_or_else(|| ApiError::NotFound(format!("no session `{id}`")))
+}
+
+/// A session: status, progress, timings, and the summary once it has ended.
+#[utoipa::path(get, path = "/api/v1/sessions/{id}", tag = "sessions",
+    params(("id" = String, Path, description = "Session id (UUID)")),
+    responses(
+        (status = 200, description = "The session", body = SessionInfo),
+        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn get_session(State(state): State<AppState>, SessionId(id): SessionId) -> Result<Json<SessionInfo>, ApiError> {
+    let session = find(&state, &id)?;
+    Ok(Json(info(&session, true)))
+}
+
+/// Cancel a session (no-op if it has ended); its streams end with `end`/`cancelled`.
+#[utoipa::path(post, path = "/api/v1/sessions/{id}/cancel", tag = "sessions",
+    params(("id" = String, Path, description = "Session id (UUID)")),
+    responses(
+        (status = 200, description = "The session after the cancel", body = SessionInfo),
+        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn cancel_session(State(state): State<AppState>, SessionId(id): SessionId) -> Result<Json<SessionInfo>, ApiError> {
+    let session = state
+        .engine
+        .cancel(&id, "cancelled by a client")
+        .map_err(|e| ApiError::control(e, &id.to_string()))?;
+    Ok(Json(info(&session, true)))
+}
+
+/// Pause a running or queued session (it keeps its place; resume continues it).
+#[utoipa::path(post, path = "/api/v1/sessions/{id}/pause", tag = "sessions",
+    params(("id" = String, Path, description = "Session id (UUID)")),
+    responses(
+        (status = 200, description = "The session", body = SessionInfo),
+        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "Already ended", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn pause_session(State(state): State<AppState>, SessionId(id): SessionId) -> Result<Json<SessionInfo>, ApiError> {
+    let session = state.engine.pause(&id).map_err(|e| ApiError::control(e, &id.to_string()))?;
+    Ok(Json(info(&session, false)))
+}
+
+/// Resume a paused session.
+#[utoipa::path(post, path = "/api/v1/sessions/{id}/resume", tag = "sessions",
+    params(("id" = String, Path, description = "Session id (UUID)")),
+    responses(
+        (status = 200, description = "The session", body = SessionInfo),
+        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "Already ended", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn resume_session(State(state): State<AppState>, SessionId(id): SessionId) -> Result<Json<SessionInfo>, ApiError> {
+    let session = state.engine.resume(&id).map_err(|e| ApiError::control(e, &id.to_string()))?;
+    Ok(Json(info(&session, false)))
+}
+
+/// Delete a session (cancelling it if it runs).
+#[utoipa::path(delete, path = "/api/v1/sessions/{id}", tag = "sessions",
+    params(("id" = String, Path, description = "Session id (UUID)")),
+    responses(
+        (status = 204, description = "Deleted"),
+        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn delete_session(State(state): State<AppState>, SessionId(id): SessionId) -> Result<StatusCode, ApiError> {
+    state.engine.delete(&id).map_err(|e| ApiError::control(e, &id.to_string()))?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+/// Trajectory download format.
+#[derive(Debug, Clone, Copy, Default, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum TrajectoryFormat {
+    /// CSV, the same bytes as `shoal run --out FILE.csv`.
+    #[default]
+    Csv,
+    /// `{"columns": [...], "rows": [[...], ...]}`, as `shoal run --out FILE.json`.
+    Json,
+}
+
+/// Query of the trajectory download.
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct TrajectoryParams {
+    /// `csv` (default) or `json`.
+    pub format: Option<TrajectoryFormat>,
+}
+
+/// The recorded trajectory (rows so far while running), with the CLI's columns and bytes.
+#[utoipa::path(get, path = "/api/v1/sessions/{id}/trajectory", tag = "sessions",
+    params(("id" = String, Path, description = "Session id (UUID)"), TrajectoryParams),
+    responses(
+        (status = 200, description = "CSV (`text/csv`), or with `format=json` `{\"columns\": [...], \"rows\": [[...]]}` (`application/json`)", content_type = "text/csv", body = String),
+        (status = 400, description = "Bad format", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn get_trajectory(
+    State(state): State<AppState>,
+    SessionId(id): SessionId,
+    ApiQuery(q): ApiQuery<TrajectoryParams>,
+) -> Result<Response, ApiError> {
+    let session = find(&state, &id)?;
+    let format = q.format.unwrap_or_default();
+    let bytes = blocking(move || {
+        let mut trajectory = Trajectory::new();
+        for frame in session.log.frames() {
+            trajectory.push_frame(&frame);
+        }
+        let mut out = Vec::new();
+        match format {
+            TrajectoryFormat::Csv => trajectory.write_csv(&mut out),
+            TrajectoryFormat::Json => trajectory.write_json(&mut out),
+        }
+        .map(|()| out)
+    })
+    .await?
+    .map_err(|e| ApiError::Internal(format!("writing a trajectory: {e}")))?;
+    let content_type = match format {
+        TrajectoryFormat::Csv => "text/csv; charset=utf-8",
+        TrajectoryFormat::Json => "application/json",
+    };
+    Ok(([(header::CONTENT_TYPE, content_type)], bytes).into_response())
+}
+
+/// The built-in presets.
+#[utoipa::path(get, path = "/api/v1/presets", tag = "presets",
+    responses((status = 200, description = "Every preset", body = PresetList)))]
+pub async fn list_presets() -> Json<PresetList> {
+    let presets = preset_names()
+        .iter()
+        .filter_map(|name| preset(name))
+        .map(|s| PresetItem { name: s.name.clone(), description: s.description.clone() })
+        .collect();
+    Json(PresetList { presets })
+}
+
+/// One preset as a scenario document, ready to edit and POST.
+#[utoipa::path(get, path = "/api/v1/presets/{name}", tag = "presets",
+    params(("name" = String, Path, description = "Preset name")),
+    responses(
+        (status = 200, description = "The scenario document", body = ScenarioDocument),
+        (status = 404, description = "No such preset", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn get_preset(Path(name): Path<String>) -> Result<Response, ApiError> {
+    let scenario = preset(&name).ok_or_else(|| {
+        ApiError::NotFound(format!(
+            "no preset `{}`; available: {}",
+            truncate(&name),
+            preset_names().join(", ")
+        ))
+    })?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], scenario.to_json_pretty()).into_response())
+}
+
+/// Check a scenario document without running it.
+#[utoipa::path(post, path = "/api/v1/scenarios/validate", tag = "scenarios",
+    request_body(content = ScenarioDocument, content_type = "application/json"),
+    responses(
+        (status = 200, description = "Valid", body = ValidationOk),
+        (status = 400, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid; `errors` lists each problem with its JSON path",
+            body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn validate_scenario(State(state): State<AppState>, Body(body): Body) -> Result<Json<ValidationOk>, ApiError> {
+    let engine = state.engine.clone();
+    let ok = blocking(move || -> Result<ValidationOk, ApiError> {
+        let scenario = parse_body(&body)?;
+        engine.check(&scenario).map_err(ApiError::InvalidScenario)?;
+        let record_every = scenario.record_every_steps();
+        Ok(ValidationOk {
+            valid: true,
+            scenario: scenario.name.clone(),
+            n_vehicles: scenario.vehicles.len(),
+            n_steps: scenario.n_steps(),
+            record_every_steps: record_every,
+            recorded_frames: scenario.n_steps().div_ceil(record_every) + 1,
+        })
+    })
+    .await??;
+    Ok(Json(ok))
+}
+
+/// Liveness: the process answers.
+#[utoipa::path(get, path = "/healthz", tag = "operations",
+    responses((status = 200, description = "Alive", body = Health)))]
+pub async fn healthz() -> Json<Health> {
+    Json(Health { status: "ok".into() })
+}
+
+/// Readiness: accepting sessions (workers alive, not shutting down).
+#[utoipa::path(get, path = "/readyz", tag = "operations",
+    responses(
+        (status = 200, description = "Ready", body = Health),
+        (status = 503, description = "Not ready", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn readyz(State(state): State<AppState>) -> Result<Json<Health>, ApiError> {
+    if state.is_shutting_down() || !state.engine.is_ready() {
+        return Err(ApiError::Unavailable("not ready: shutting down or workers stopped".into()));
+    }
+    Ok(Json(Health { status: "ok".into() }))
+}
+
+/// Prometheus metrics.
+#[utoipa::path(get, path = "/metrics", tag = "operations",
+    responses((status = 200, description = "Prometheus text format", content_type = "text/plain", body = String)))]
+pub async fn metrics(State(state): State<AppState>) -> Response {
+    let text = state.metrics.render(&state.engine);
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], text).into_response()
+}
+
+/// Anything else: 404 problem.
+pub async fn not_found() -> ApiError {
+    ApiError::NotFound("no such resource".into())
+}

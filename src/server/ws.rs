@@ -1,0 +1,312 @@
+//! `GET /api/v1/sessions/{id}/stream`: a session's frames, events, summary and end over a
+//! WebSocket. The socket is split: a reader task takes the client's control messages (pause,
+//! resume, cancel) while the writer walks the session's frame log at the client's pace. A client
+//! that falls more than `max_lag` frames behind the live session skips to the newest frame and
+//! is told with a `gap`; the simulation never waits for a client.
+
+use super::AppState;
+use super::error::ApiError;
+use super::extract::{ApiQuery, SessionId};
+use crate::engine::{Engine, Entry, Session};
+use crate::wire::{self, ClientMsg, Encoding};
+use axum::extract::State;
+use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade, rejection::WebSocketUpgradeRejection};
+use axum::response::Response;
+use futures_util::stream::{SplitSink, SplitStream};
+use futures_util::{SinkExt, StreamExt};
+use serde::Deserialize;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+use tokio::sync::mpsc;
+use utoipa::IntoParams;
+use uuid::Uuid;
+
+/// Log entries read per batch.
+const BATCH_ENTRIES: usize = 128;
+/// Bytes of messages per batch before a flush.
+const BATCH_BYTES: usize = 256 << 10;
+
+/// Query of the stream.
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct StreamParams {
+    /// Send every N-th recorded frame (default 1; the run's last frame is always sent).
+    pub every: Option<u64>,
+    /// Start at this step (default 0: everything from the start).
+    pub from: Option<u64>,
+    /// `json` (default) or `binary` frames.
+    pub encoding: Option<Encoding>,
+    /// Recorded frames a client may fall behind the live session before frames are skipped
+    /// (default 1000; at least 1).
+    pub max_lag: Option<u64>,
+}
+
+/// Stream a session over a WebSocket (see api/README.md for the messages).
+#[utoipa::path(get, path = "/api/v1/sessions/{id}/stream", tag = "sessions",
+    params(("id" = String, Path, description = "Session id (UUID)"), StreamParams),
+    responses(
+        (status = 101, description = "Switching to the WebSocket protocol; messages in api/README.md"),
+        (status = 400, description = "Not a WebSocket upgrade, or bad query", body = wire::Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such session", body = wire::Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn stream(
+    State(state): State<AppState>,
+    SessionId(id): SessionId,
+    ApiQuery(q): ApiQuery<StreamParams>,
+    upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
+) -> Result<Response, ApiError> {
+    let session = state.engine.get(&id).ok_or_else(|| ApiError::NotFound(format!("no session `{id}`")))?;
+    let every = q.every.unwrap_or(1);
+    if every == 0 {
+        return Err(ApiError::BadRequest("every must be at least 1".into()));
+    }
+    let max_lag = q.max_lag.unwrap_or(state.config.default_max_lag);
+    if max_lag == 0 {
+        return Err(ApiError::BadRequest("max_lag must be at least 1".into()));
+    }
+    let upgrade = upgrade
+        .map_err(|e| ApiError::BadRequest(format!("this route needs a WebSocket upgrade: {}", e.body_text())))?;
+    let params = Params { every, from: q.from.unwrap_or(0), encoding: q.encoding.unwrap_or_default(), max_lag };
+    Ok(upgrade
+        .max_message_size(64 << 10)
+        .on_upgrade(move |socket| async move {
+            state.metrics.ws_clients.fetch_add(1, Ordering::Relaxed);
+            run_stream(socket, &state, session, params).await;
+            state.metrics.ws_clients.fetch_sub(1, Ordering::Relaxed);
+        }))
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Params {
+    every: u64,
+    from: u64,
+    encoding: Encoding,
+    max_lag: u64,
+}
+
+/// Why the writer stopped early.
+enum Stop {
+    /// The client went away (closed, or the socket failed).
+    ClientGone,
+    /// The server is shutting down.
+    Shutdown,
+}
+
+type Sink = SplitSink<WebSocket, Message>;
+
+struct Writer<'a> {
+    sink: Sink,
+    state: &'a AppState,
+    controls: mpsc::Receiver<String>,
+    shutdown: tokio::sync::watch::Receiver<bool>,
+    pending: Vec<Message>,
+    pending_bytes: usize,
+    /// Control replies that arrived during a flush.
+    replies: Vec<String>,
+}
+
+impl Writer<'_> {
+    fn push_text(&mut self, text: String) {
+        self.pending_bytes += text.len();
+        self.pending.push(Message::Text(Utf8Bytes::from(text)));
+    }
+
+    fn push_binary(&mut self, bytes: Vec<u8>) {
+        self.pending_bytes += bytes.len();
+        self.pending.push(Message::Binary(bytes.into()));
+    }
+
+    /// Sends what is pending, staying responsive to the client leaving and to shutdown.
+    async fn flush(&mut self) -> Result<(), Stop> {
+        for reply in std::mem::take(&mut self.replies) {
+            self.push_text(reply);
+        }
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let n = self.pending.len() as u64;
+        let messages = std::mem::take(&mut self.pending);
+        self.pending_bytes = 0;
+        let sink = &mut self.sink;
+        let send = async move {
+            let mut stream = futures_util::stream::iter(messages.into_iter().map(Ok));
+            sink.send_all(&mut stream).await
+        };
+        tokio::pin!(send);
+        loop {
+            tokio::select! {
+                r = &mut send => {
+                    r.map_err(|_| Stop::ClientGone)?;
+                    self.state.metrics.messages_sent.fetch_add(n, Ordering::Relaxed);
+                    return Ok(());
+                }
+                c = self.controls.recv() => match c {
+                    Some(reply) => self.replies.push(reply),
+                    None => return Err(Stop::ClientGone),
+                },
+                _ = self.shutdown.changed() => return Err(Stop::Shutdown),
+            }
+        }
+    }
+
+    async fn close(mut self, code: u16, reason: &'static str) {
+        let frame = Message::Close(Some(CloseFrame { code, reason: Utf8Bytes::from_static(reason) }));
+        let _ = tokio::time::timeout(Duration::from_secs(1), async {
+            let _ = self.sink.send(frame).await;
+            let _ = self.sink.close().await;
+        })
+        .await;
+    }
+}
+
+async fn run_stream(socket: WebSocket, state: &AppState, session: Arc<Session>, p: Params) {
+    let (sink, source) = socket.split();
+    let (control_tx, controls) = mpsc::channel(16);
+    let reader = tokio::spawn(read_client(source, state.engine.clone(), session.id, control_tx));
+    let mut w = Writer {
+        sink,
+        state,
+        controls,
+        shutdown: state.shutdown.subscribe(),
+        pending: Vec::new(),
+        pending_bytes: 0,
+        replies: Vec::new(),
+    };
+    let outcome = write_log(&mut w, &session, p).await;
+    reader.abort();
+    match outcome {
+        Ok(()) => w.close(1000, "").await,
+        Err(Stop::Shutdown) => w.close(1001, "server shutting down").await,
+        Err(Stop::ClientGone) => {}
+    }
+}
+
+async fn write_log(w: &mut Writer<'_>, session: &Session, p: Params) -> Result<(), Stop> {
+    let log = &session.log;
+    let mut changes = log.subscribe();
+    w.push_text(wire::hello(&session.view(), p.every, p.from, p.encoding, p.max_lag));
+    w.flush().await?;
+    if *w.shutdown.borrow() {
+        return Err(Stop::Shutdown);
+    }
+    // Entries that existed at connect time are replayed in full (the client asked for them);
+    // the lag rule applies to what is recorded after.
+    let replay_end = log.read(0, 0).len;
+    let mut cursor = 0usize;
+    let mut frames_passed = 0u64;
+    loop {
+        changes.borrow_and_update();
+        let read = log.read(cursor, BATCH_ENTRIES);
+        if cursor >= replay_end && read.n_frames.saturating_sub(frames_passed) > p.max_lag {
+            // Skip to the newest frame: tell the client what it missed.
+            let newest = read.n_frames - 1;
+            let (Some(resume_at), Some(last_skipped_at)) =
+                (log.frame_position(newest), log.frame_position(newest.saturating_sub(1)))
+            else {
+                continue;
+            };
+            let step_of = |pos: usize| match log.read(pos, 1).entries.first() {
+                Some(Entry::Frame { frame, .. }) => frame.step,
+                Some(Entry::Event(e)) => e.step,
+                None => 0,
+            };
+            let skipped_frames = newest - frames_passed;
+            let skipped_events = (resume_at - cursor) as u64 - skipped_frames;
+            let first = log.read(cursor, 1);
+            let from_step = match first.entries.first() {
+                Some(Entry::Frame { frame, .. }) => frame.step,
+                Some(Entry::Event(e)) => e.step,
+                None => 0,
+            };
+            w.push_text(wire::gap(from_step, step_of(last_skipped_at), skipped_frames, skipped_events));
+            w.state.metrics.frames_dropped.fetch_add(skipped_frames, Ordering::Relaxed);
+            cursor = resume_at;
+            frames_passed = newest;
+            continue;
+        }
+        if read.entries.is_empty() {
+            if let Some(end) = read.end {
+                if let Some(summary) = &end.summary {
+                    w.push_text(wire::summary(summary));
+                }
+                w.push_text(wire::end(end.status, end.reason.as_deref()));
+                return w.flush().await;
+            }
+            w.flush().await?;
+            tokio::select! {
+                r = changes.changed() => { let _ = r; }
+                c = w.controls.recv() => match c {
+                    Some(reply) => w.replies.push(reply),
+                    None => return Err(Stop::ClientGone),
+                },
+                _ = w.shutdown.changed() => return Err(Stop::Shutdown),
+            }
+            continue;
+        }
+        let last_frame = read.end.as_ref().map(|_| read.n_frames - 1);
+        for entry in &read.entries {
+            cursor += 1;
+            match entry {
+                Entry::Frame { index, frame } => {
+                    frames_passed += 1;
+                    let wanted = frame.step >= p.from
+                        && (index % p.every == 0 || Some(*index) == last_frame);
+                    if !wanted {
+                        continue;
+                    }
+                    match p.encoding {
+                        Encoding::Json => w.push_text(wire::frame_json(frame)),
+                        Encoding::Binary => w.push_binary(wire::encode_frame_binary(frame)),
+                    }
+                    w.state.metrics.frames_sent.fetch_add(1, Ordering::Relaxed);
+                }
+                Entry::Event(e) => {
+                    if e.step >= p.from {
+                        w.push_text(wire::event(e));
+                    }
+                }
+            }
+            if w.pending_bytes >= BATCH_BYTES {
+                w.flush().await?;
+            }
+        }
+        w.flush().await?;
+    }
+}
+
+/// The reader half: control messages in, replies out to the writer.
+async fn read_client(
+    mut source: SplitStream<WebSocket>,
+    engine: Engine,
+    id: Uuid,
+    replies: mpsc::Sender<String>,
+) {
+    while let Some(Ok(message)) = source.next().await {
+        let reply = match message {
+            Message::Text(text) => match serde_json::from_str::<ClientMsg>(text.as_str()) {
+                Ok(m) => {
+                    let result = match m {
+                        ClientMsg::Pause => engine.pause(&id).map(|_| ()),
+                        ClientMsg::Resume => engine.resume(&id).map(|_| ()),
+                        ClientMsg::Cancel => engine.cancel(&id, "cancelled by a client").map(|_| ()),
+                    };
+                    wire::ack(Some(m.action()), result.err().map(|e| e.to_string()))
+                }
+                Err(e) => wire::ack(
+                    None,
+                    Some(format!(
+                        "expected {{\"type\": \"pause\" | \"resume\" | \"cancel\"}}: {e}"
+                    )),
+                ),
+            },
+            Message::Binary(_) => wire::ack(None, Some("binary messages are not understood".into())),
+            Message::Close(_) => break,
+            Message::Ping(_) | Message::Pong(_) => continue,
+        };
+        if replies.send(reply).await.is_err() {
+            break;
+        }
+    }
+}

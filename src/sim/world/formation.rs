@@ -1,0 +1,295 @@
+//! The formation controller at work in a world: per vehicle, the sonar memory Ω_i, the
+//! command filters, Assumption 3's trigger, and the events they raise. The control law itself
+//! is `control::formation`; this module feeds it leaders, obstacles and time.
+
+use super::FormationFrame;
+use super::events::{Event, EventKind};
+use super::obstacles::{Obstacle, Sonar};
+use super::structure::VirtualStructure;
+use crate::sim::control::CommandFilter;
+use crate::sim::control::formation::{
+    Derivatives, Formation, LawConfig, LawEval, LeaderMotion, evaluate, fin_command,
+};
+use crate::sim::model::{Actuators, Plant, VehicleState, rotation_zyx};
+use nalgebra::{Matrix2, Vector2, Vector3, Vector6};
+
+/// Step of the directional derivative in `differentiated` mode [s].
+const DIFFERENTIATION_STEP_S: f64 = 1e-6;
+
+/// Per-vehicle controller state.
+#[derive(Debug, Clone)]
+struct VehicleControl {
+    filter_q: Option<CommandFilter>,
+    filter_r: Option<CommandFilter>,
+    detected_mask: u64,
+    in_collision: bool,
+    clamp_active: bool,
+    trapped: bool,
+    /// Since when the trapped condition has held [s].
+    trapped_since_s: Option<f64>,
+}
+
+/// The formation controller of a world.
+#[derive(Debug, Clone)]
+pub(super) struct FormationRun {
+    spec: Formation,
+    structure: VirtualStructure,
+    obstacles: Vec<Obstacle>,
+    sonar: Sonar,
+    dt_s: f64,
+    vehicles: Vec<VehicleControl>,
+    /// Scratch: closest points of the known obstacles (reused, no allocation per step).
+    points: Vec<Vector3<f64>>,
+    /// The last updated vehicle's clearance to each obstacle [m].
+    clearances: Vec<f64>,
+}
+
+/// What one vehicle's control update gives the world.
+pub(super) struct VehicleUpdate {
+    /// The command before the actuator limits.
+    pub wanted: Actuators,
+    /// Frame quantities.
+    pub frame: FormationFrame,
+}
+
+impl FormationRun {
+    pub(super) fn new(
+        spec: Formation,
+        structure: VirtualStructure,
+        obstacles: Vec<Obstacle>,
+        sonar: Sonar,
+        dt_s: f64,
+        n_vehicles: usize,
+    ) -> Self {
+        let vc = VehicleControl {
+            filter_q: None,
+            filter_r: None,
+            detected_mask: 0,
+            in_collision: false,
+            clamp_active: false,
+            trapped: false,
+            trapped_since_s: None,
+        };
+        let n_obstacles = obstacles.len();
+        Self {
+            spec,
+            structure,
+            obstacles,
+            sonar,
+            dt_s,
+            vehicles: vec![vc; n_vehicles],
+            points: Vec::with_capacity(n_obstacles),
+            clearances: Vec::with_capacity(n_obstacles),
+        }
+    }
+
+    /// The theorem's λ (Eq. 30) for the gains in force at t = 0 for vehicle 0's leader.
+    pub(super) fn lambda(&self) -> f64 {
+        let s = self.spec.gain_schedule.factor(self.structure.leader(0, 0.0).u);
+        self.spec.gains.scaled(s).lambda()
+    }
+
+    /// Number of obstacles.
+    pub(super) fn n_obstacles(&self) -> usize {
+        self.obstacles.len()
+    }
+
+    /// The clearance to each obstacle of the vehicle last passed to `update` [m].
+    pub(super) fn clearances(&self) -> &[f64] {
+        &self.clearances
+    }
+
+    /// Computes vehicle `i`'s command at `t_s` and advances its filters past it.
+    pub(super) fn update(
+        &mut self,
+        i: usize,
+        plant: &Plant,
+        state: &VehicleState,
+        step: u64,
+        t_s: f64,
+        events: &mut Vec<Event>,
+    ) -> VehicleUpdate {
+        let leader = self.structure.leader(i, t_s);
+        let p = Vector3::new(state.eta[0], state.eta[1], state.eta[2]);
+        let r_nb = rotation_zyx(state.eta[3], state.eta[4], state.eta[5]);
+        let push =
+            |events: &mut Vec<Event>, kind| events.push(Event { step, t_s, vehicle: i, kind });
+
+        // Sonar: Ω_i only grows ("up to time t"); clearances to every obstacle for the metrics.
+        let vc = &mut self.vehicles[i];
+        self.clearances.clear();
+        let mut min_clearance = f64::INFINITY;
+        let mut colliding = false;
+        self.points.clear();
+        for (k, obstacle) in self.obstacles.iter().enumerate() {
+            let closest = obstacle.closest(&p);
+            self.clearances.push(closest.clearance_m);
+            min_clearance = min_clearance.min(closest.clearance_m);
+            colliding |= closest.clearance_m <= 0.0;
+            let bit = 1u64 << k;
+            if vc.detected_mask & bit == 0 && self.sonar.sees(&p, &r_nb, &closest) {
+                vc.detected_mask |= bit;
+                push(events, EventKind::ObstacleDetected { obstacle: k });
+            }
+            if vc.detected_mask & bit != 0 {
+                self.points.push(closest.point);
+            }
+        }
+        if colliding != vc.in_collision {
+            vc.in_collision = colliding;
+            push(
+                events,
+                if colliding { EventKind::CollisionStart } else { EventKind::CollisionEnd },
+            );
+        }
+
+        let trapped = vc.trapped;
+        let cfg = self.config(&leader, trapped);
+        let eval = evaluate(&cfg, plant, state, &leader, &self.points);
+
+        let wanted = match self.spec.derivatives {
+            Derivatives::CommandFilter => {
+                let omega = self.spec.command_filter.omega_radps;
+                let zeta = self.spec.command_filter.zeta;
+                let dt = self.dt_s;
+                let vc = &mut self.vehicles[i];
+                let fq = vc
+                    .filter_q
+                    .get_or_insert_with(|| CommandFilter::new(omega, zeta, dt, eval.alpha_q));
+                let fr = vc
+                    .filter_r
+                    .get_or_insert_with(|| CommandFilter::new(omega, zeta, dt, eval.r_ref));
+                let (aq, rr) = (fq.derivative(), fr.derivative());
+                fq.advance(eval.alpha_q);
+                fr.advance(eval.r_ref);
+                fin_command(plant, state, &eval, aq, rr)
+            }
+            Derivatives::Differentiated => {
+                self.differentiated(i, plant, state, t_s, &eval, trapped)
+            }
+        };
+
+        let vc = &mut self.vehicles[i];
+        if eval.u_d_clamped != vc.clamp_active {
+            vc.clamp_active = eval.u_d_clamped;
+            push(
+                events,
+                if eval.u_d_clamped { EventKind::ClampStart } else { EventKind::ClampEnd },
+            );
+        }
+        // Assumption 3: trapped once r_e has stayed above the threshold while a potential acts.
+        if let Some(rule) = self.spec.trapped
+            && !vc.trapped
+        {
+            if eval.r_e > rule.range_m && eval.potential_sum > 0.0 {
+                let since = *vc.trapped_since_s.get_or_insert(t_s);
+                if t_s - since > rule.duration_s {
+                    vc.trapped = true;
+                    push(events, EventKind::Trapped);
+                }
+            } else {
+                vc.trapped_since_s = None;
+            }
+        }
+
+        VehicleUpdate {
+            wanted,
+            frame: frame_of(&eval, &leader, min_clearance, vc.detected_mask, vc.trapped),
+        }
+    }
+
+    fn config<'a>(&'a self, leader: &LeaderMotion, trapped: bool) -> LawConfig<'a> {
+        let s = self.spec.gain_schedule.factor(leader.u);
+        LawConfig {
+            gains: self.spec.gains.scaled(s),
+            mode: self.spec.mode,
+            potential: &self.spec.potential,
+            u_min: self.spec.u_min_mps.unwrap_or(f64::NEG_INFINITY),
+            u_max: self.spec.u_max_mps.unwrap_or(f64::INFINITY),
+            trapped,
+        }
+    }
+
+    /// Verification mode: α̇_q and ṙ_ref as directional derivatives of (α_q, r_ref)(x, t)
+    /// along ẋ, which is affine in the fin angles, ẋ = ẋ₀ + c_s δs + c_r δr; Eqs. (27)–(28) are
+    /// then a 2×2 linear system in (δs, δr), solved exactly.
+    fn differentiated(
+        &self,
+        i: usize,
+        plant: &Plant,
+        state: &VehicleState,
+        t_s: f64,
+        eval: &LawEval,
+        trapped: bool,
+    ) -> Actuators {
+        let mask = self.vehicles[i].detected_mask;
+        let alpha = |s: &VehicleState, t: f64| -> Vector2<f64> {
+            let leader = self.structure.leader(i, t);
+            let p = Vector3::new(s.eta[0], s.eta[1], s.eta[2]);
+            let points: Vec<Vector3<f64>> = self
+                .obstacles
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| mask & (1u64 << k) != 0)
+                .map(|(_, o)| o.closest(&p).point)
+                .collect();
+            let e = evaluate(&self.config(&leader, trapped), plant, s, &leader, &points);
+            Vector2::new(e.alpha_q, e.r_ref)
+        };
+        let h = DIFFERENTIATION_STEP_S;
+        let along = |d_eta: Vector6<f64>, d_nu: Vector6<f64>, dt: f64| -> Vector2<f64> {
+            let plus = VehicleState { eta: state.eta + d_eta * h, nu: state.nu + d_nu * h };
+            let minus = VehicleState { eta: state.eta - d_eta * h, nu: state.nu - d_nu * h };
+            (alpha(&plus, t_s + dt * h) - alpha(&minus, t_s - dt * h)) / (2.0 * h)
+        };
+        let x0 = plant.state_dot(
+            state,
+            &Actuators { thrust_n: eval.thrust_n, stern_rad: 0.0, rudder_rad: 0.0 },
+        );
+        let (c_s, c_r) = plant.fin_columns(state.nu[0]);
+        let d0 = along(x0.eta, x0.nu, 1.0);
+        let d_s = along(Vector6::zeros(), c_s, 0.0);
+        let d_r = along(Vector6::zeros(), c_r, 0.0);
+        // q̇ = f_q + c_s,q δs + c_r,q δr must equal α̇_q(δ) + g_q; likewise ṙ = ṙ_ref(δ) + g_r.
+        let m = Matrix2::new(c_s[4] - d_s[0], c_r[4] - d_r[0], c_s[5] - d_s[1], c_r[5] - d_r[1]);
+        let rhs = Vector2::new(d0[0] - eval.f_q + eval.g_q, d0[1] - eval.f_r + eval.g_r);
+        let delta = m.try_inverse().map(|inv| inv * rhs).unwrap_or_else(Vector2::zeros);
+        let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
+        Actuators {
+            thrust_n: eval.thrust_wanted_n,
+            stern_rad: finite(delta[0]),
+            rudder_rad: finite(delta[1]),
+        }
+    }
+}
+
+fn frame_of(
+    eval: &LawEval,
+    leader: &LeaderMotion,
+    clearance_m: f64,
+    detected_mask: u64,
+    trapped: bool,
+) -> FormationFrame {
+    FormationFrame {
+        leader_m: [leader.position.x, leader.position.y, leader.position.z],
+        leader_u_mps: leader.u,
+        leader_theta_rad: leader.theta,
+        leader_psi_rad: leader.psi,
+        u_l_mps: eval.u_l,
+        theta_l_rad: eval.theta_l,
+        psi_l_rad: eval.psi_l,
+        u_d_mps: eval.u_d,
+        r_e_m: eval.r_e,
+        range_error_m: eval.range_error,
+        u_le_mps: eval.u_le,
+        theta_le_rad: eval.theta_le,
+        psi_le_rad: eval.psi_le,
+        e_q_radps: eval.e_q,
+        e_r_radps: eval.e_r,
+        v2: eval.v2,
+        clearance_m,
+        detected_mask,
+        u_d_clamped: eval.u_d_clamped,
+        trapped,
+    }
+}

@@ -1,0 +1,194 @@
+//! Statistics of a formation run that the summary reports: convergence time, clearance,
+//! time in the u^D clamp, and an exponential-rate fit of V₂ beside the theorem's λ.
+
+use super::FormationFrame;
+use super::structure::Structure;
+use serde::Serialize;
+
+/// |r_e − c| below this counts as converged [m].
+pub const CONVERGED_RANGE_M: f64 = 0.1;
+/// |θ_le| and |ψ_le| below this count as converged [rad] (1°).
+pub const CONVERGED_ANGLE_RAD: f64 = std::f64::consts::PI / 180.0;
+
+/// A least-squares fit of ln V₂(t) = ln V₀ − rate·t over a window of recorded samples.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RateFit {
+    /// Fitted decay rate [1/s] (compare with λ of Eq. 30).
+    pub rate_per_s: f64,
+    /// Window start [s]: after the last actuator saturation or clamp.
+    pub from_s: f64,
+    /// Window end [s]: V₂ fell by 10⁶, the leaders' motion changed, or the run ended.
+    pub to_s: f64,
+    /// Samples in the window.
+    pub samples: usize,
+}
+
+/// Fits the decay rate of `samples` (t [s], V₂) from `from_s`, stopping before `stop_before`
+/// (a motion change) and once V₂ has fallen by a factor 10⁶ (so rounding noise is not fitted).
+pub fn fit_decay_rate(samples: &[(f64, f64)], from_s: f64, stop_before: &[f64]) -> Option<RateFit> {
+    let start = samples.iter().position(|&(t, v)| t >= from_s && v > 0.0)?;
+    let (t0, v0) = samples[start];
+    let next_switch = stop_before.iter().copied().filter(|&s| s > t0).fold(f64::INFINITY, f64::min);
+    let floor = (v0 * 1e-6).max(1e-300);
+    let window: Vec<(f64, f64)> = samples[start..]
+        .iter()
+        .copied()
+        .take_while(|&(t, v)| t < next_switch && v > floor)
+        .collect();
+    if window.len() < 5 {
+        return None;
+    }
+    let n = window.len() as f64;
+    let (st, sy) = window.iter().fold((0.0, 0.0), |(a, b), &(t, v)| (a + t, b + v.ln()));
+    let (mt, my) = (st / n, sy / n);
+    let (sxy, sxx) = window.iter().fold((0.0, 0.0), |(a, b), &(t, v)| {
+        (a + (t - mt) * (v.ln() - my), b + (t - mt) * (t - mt))
+    });
+    Some(RateFit {
+        rate_per_s: -sxy / sxx,
+        from_s: t0,
+        to_s: window[window.len() - 1].0,
+        samples: window.len(),
+    })
+}
+
+#[derive(Debug, Clone)]
+pub(super) struct VehicleMetrics {
+    /// Last time the vehicle was outside the converged band [s]; `None`: never.
+    pub last_unconverged_s: Option<f64>,
+    pub min_clearance_m: Vec<f64>,
+    pub collided: bool,
+    pub clamped_s: f64,
+    /// Last time an actuator was at its limit or the clamp was active [s].
+    pub last_constrained_s: Option<f64>,
+    /// (t, this vehicle's V₂) at every recorded frame.
+    pub v2_samples: Vec<(f64, f64)>,
+    pub last: FormationFrame,
+}
+
+/// Statistics of all vehicles of a formation run.
+#[derive(Debug, Clone)]
+pub(super) struct FormationMetrics {
+    pub lambda_per_s: f64,
+    /// Times at which the leaders' motion changes [s].
+    pub switch_times_s: Vec<f64>,
+    pub vehicles: Vec<VehicleMetrics>,
+    /// (t, Σ V₂) at every recorded frame.
+    pub total_v2: Vec<(f64, f64)>,
+}
+
+impl FormationMetrics {
+    pub(super) fn new(
+        n_vehicles: usize,
+        n_obstacles: usize,
+        lambda_per_s: f64,
+        structure: &Structure,
+    ) -> Self {
+        let v = VehicleMetrics {
+            last_unconverged_s: None,
+            min_clearance_m: vec![f64::INFINITY; n_obstacles],
+            collided: false,
+            clamped_s: 0.0,
+            last_constrained_s: None,
+            v2_samples: Vec::new(),
+            last: FormationFrame::default(),
+        };
+        Self {
+            lambda_per_s,
+            switch_times_s: structure.motion.iter().skip(1).map(|m| m.from_s).collect(),
+            vehicles: vec![v; n_vehicles],
+            total_v2: Vec::new(),
+        }
+    }
+
+    /// Takes in vehicle `i`'s quantities at `t_s` (`record`: this frame is recorded).
+    #[allow(clippy::too_many_arguments)] // reason: one call site, every argument a distinct input
+    pub(super) fn observe(
+        &mut self,
+        i: usize,
+        t_s: f64,
+        dt_s: f64,
+        f: &FormationFrame,
+        clearances: &[f64],
+        saturated: [bool; 3],
+        record: bool,
+    ) {
+        let m = &mut self.vehicles[i];
+        let converged = f.range_error_m.abs() < CONVERGED_RANGE_M
+            && f.theta_le_rad.abs() < CONVERGED_ANGLE_RAD
+            && f.psi_le_rad.abs() < CONVERGED_ANGLE_RAD;
+        if !converged {
+            m.last_unconverged_s = Some(t_s);
+        }
+        for (min, &c) in m.min_clearance_m.iter_mut().zip(clearances) {
+            *min = min.min(c);
+            m.collided |= c <= 0.0;
+        }
+        if f.u_d_clamped {
+            m.clamped_s += dt_s;
+        }
+        if f.u_d_clamped || saturated.iter().any(|&s| s) {
+            m.last_constrained_s = Some(t_s);
+        }
+        if record {
+            m.v2_samples.push((t_s, f.v2));
+            if i == 0 {
+                self.total_v2.push((t_s, f.v2));
+            } else if let Some(last) = self.total_v2.last_mut() {
+                last.1 += f.v2;
+            }
+        }
+        m.last = *f;
+    }
+
+    /// Convergence time of vehicle `i`: the first instant after which it stayed converged
+    /// to the end [s]; `None` if it is not converged at the end.
+    pub(super) fn converged_s(&self, i: usize, dt_s: f64) -> Option<f64> {
+        let m = &self.vehicles[i];
+        let f = &m.last;
+        let converged_now = f.range_error_m.abs() < CONVERGED_RANGE_M
+            && f.theta_le_rad.abs() < CONVERGED_ANGLE_RAD
+            && f.psi_le_rad.abs() < CONVERGED_ANGLE_RAD;
+        if !converged_now {
+            return None;
+        }
+        Some(m.last_unconverged_s.map_or(0.0, |t| t + dt_s))
+    }
+
+    /// The V₂ rate fit of vehicle `i`.
+    pub(super) fn vehicle_fit(&self, i: usize) -> Option<RateFit> {
+        let m = &self.vehicles[i];
+        fit_decay_rate(
+            &m.v2_samples,
+            m.last_constrained_s.map_or(0.0, |t| t + 1e-9),
+            &self.switch_times_s,
+        )
+    }
+
+    /// The fit of the total V₂ (Eq. 25 summed over the vehicles).
+    pub(super) fn total_fit(&self) -> Option<RateFit> {
+        let from = self.vehicles.iter().filter_map(|m| m.last_constrained_s).fold(0.0, f64::max);
+        fit_decay_rate(&self.total_v2, from + 1e-9, &self.switch_times_s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fit_recovers_a_known_rate_and_stops_at_the_floor_and_switches() {
+        let samples: Vec<(f64, f64)> = (0..1000)
+            .map(|k| {
+                let t = k as f64 * 0.1;
+                (t, 7.0 * (-2.0 * t).exp() + 1e-20)
+            })
+            .collect();
+        let fit = fit_decay_rate(&samples, 0.0, &[]).unwrap();
+        assert!((fit.rate_per_s - 2.0).abs() < 1e-9, "{fit:?}");
+        assert!(fit.to_s < 7.0, "stops once V fell by 1e6: {fit:?}");
+        let fit = fit_decay_rate(&samples, 1.0, &[3.0]).unwrap();
+        assert!(fit.from_s >= 1.0 && fit.to_s < 3.0);
+        assert!(fit_decay_rate(&samples, 200.0, &[]).is_none());
+    }
+}
