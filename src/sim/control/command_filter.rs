@@ -57,13 +57,19 @@ mod tests {
         }
     }
 
+    /// A sampled ramp (a staircase under the zero-order hold): x₁ advances by exactly the
+    /// slope × dt per step, and x₂, read at the end of each step, is within 2 % of the slope
+    /// (the hold's sawtooth makes the end-of-step value a little low: 0.295 for 0.3 here).
     #[test]
     fn tracks_a_ramp_with_the_right_slope() {
         let (w, dt) = (45.0, 0.01);
         let mut f = CommandFilter::new(w, 1.0, dt, 0.0);
+        let mut previous = 0.0;
         for k in 0..500 {
+            previous = f.value();
             f.advance(0.3 * k as f64 * dt);
         }
-        assert!((f.derivative() - 0.3).abs() < 1e-6, "{}", f.derivative());
+        assert!(((f.value() - previous) / dt - 0.3).abs() < 1e-9);
+        assert!((f.derivative() - 0.3).abs() < 0.02 * 0.3, "{}", f.derivative());
     }
 }

@@ -105,7 +105,7 @@ pub enum Derivatives {
     #[default]
     CommandFilter,
     /// Verification mode: α̇ as the directional derivative of the closed-form α(x, t) along
-    /// the plant's own ẋ (central differences, step 1e-6 s; relative error ~1e-9), with the
+    /// the plant's own ẋ (central differences, step 1e-5 s), with the
     /// dependence of ẋ on the fin commands solved exactly (it is linear).
     Differentiated,
 }

@@ -14,7 +14,7 @@ use crate::sim::model::{Actuators, Plant, VehicleState, rotation_zyx};
 use nalgebra::{Matrix2, Vector2, Vector3, Vector6};
 
 /// Step of the directional derivative in `differentiated` mode [s].
-const DIFFERENTIATION_STEP_S: f64 = 1e-6;
+const DIFFERENTIATION_STEP_S: f64 = 1e-5;
 
 /// Per-vehicle controller state.
 #[derive(Debug, Clone)]

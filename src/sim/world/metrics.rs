@@ -17,24 +17,24 @@ pub struct RateFit {
     pub rate_per_s: f64,
     /// Window start [s]: after the last actuator saturation or clamp.
     pub from_s: f64,
-    /// Window end [s]: V₂ fell by 10⁶, the leaders' motion changed, or the run ended.
+    /// Window end [s]: V₂ came within 10× of its floor (the smallest value before the leaders'
+    /// motion next changes) or fell by 10⁶, whichever is first.
     pub to_s: f64,
     /// Samples in the window.
     pub samples: usize,
 }
 
 /// Fits the decay rate of `samples` (t [s], V₂) from `from_s`, stopping before `stop_before`
-/// (a motion change) and once V₂ has fallen by a factor 10⁶ (so rounding noise is not fitted).
+/// (a motion change) and once V₂ is within 10× of the floor it settles on (on the 6-DOF plant
+/// the design model's mismatch leaves a small residual) or has fallen by 10⁶ (rounding noise).
 pub fn fit_decay_rate(samples: &[(f64, f64)], from_s: f64, stop_before: &[f64]) -> Option<RateFit> {
     let start = samples.iter().position(|&(t, v)| t >= from_s && v > 0.0)?;
     let (t0, v0) = samples[start];
     let next_switch = stop_before.iter().copied().filter(|&s| s > t0).fold(f64::INFINITY, f64::min);
-    let floor = (v0 * 1e-6).max(1e-300);
-    let window: Vec<(f64, f64)> = samples[start..]
-        .iter()
-        .copied()
-        .take_while(|&(t, v)| t < next_switch && v > floor)
-        .collect();
+    let segment = samples[start..].iter().take_while(|&&(t, _)| t < next_switch);
+    let settled = segment.clone().map(|&(_, v)| v).fold(f64::INFINITY, f64::min);
+    let floor = (v0 * 1e-6).max(10.0 * settled).max(1e-300);
+    let window: Vec<(f64, f64)> = segment.copied().take_while(|&(_, v)| v > floor).collect();
     if window.len() < 5 {
         return None;
     }
@@ -54,8 +54,10 @@ pub fn fit_decay_rate(samples: &[(f64, f64)], from_s: f64, stop_before: &[f64]) 
 
 #[derive(Debug, Clone)]
 pub(super) struct VehicleMetrics {
-    /// Last time the vehicle was outside the converged band [s]; `None`: never.
-    pub last_unconverged_s: Option<f64>,
+    /// Per motion segment: the last time the vehicle was outside the converged band [s].
+    pub last_unconverged_s: Vec<Option<f64>>,
+    /// Per motion segment: whether the vehicle was converged at the segment's last step.
+    pub converged_at_end: Vec<bool>,
     pub min_clearance_m: Vec<f64>,
     pub collided: bool,
     pub clamped_s: f64,
@@ -72,6 +74,8 @@ pub(super) struct FormationMetrics {
     pub lambda_per_s: f64,
     /// Times at which the leaders' motion changes [s].
     pub switch_times_s: Vec<f64>,
+    /// Start of each motion segment [s] (0 first).
+    pub segment_starts_s: Vec<f64>,
     pub vehicles: Vec<VehicleMetrics>,
     /// (t, Σ V₂) at every recorded frame.
     pub total_v2: Vec<(f64, f64)>,
@@ -84,8 +88,10 @@ impl FormationMetrics {
         lambda_per_s: f64,
         structure: &Structure,
     ) -> Self {
+        let n_segments = structure.motion.len();
         let v = VehicleMetrics {
-            last_unconverged_s: None,
+            last_unconverged_s: vec![None; n_segments],
+            converged_at_end: vec![false; n_segments],
             min_clearance_m: vec![f64::INFINITY; n_obstacles],
             collided: false,
             clamped_s: 0.0,
@@ -96,6 +102,7 @@ impl FormationMetrics {
         Self {
             lambda_per_s,
             switch_times_s: structure.motion.iter().skip(1).map(|m| m.from_s).collect(),
+            segment_starts_s: structure.motion.iter().map(|m| m.from_s).collect(),
             vehicles: vec![v; n_vehicles],
             total_v2: Vec::new(),
         }
@@ -113,13 +120,13 @@ impl FormationMetrics {
         saturated: [bool; 3],
         record: bool,
     ) {
+        let segment = self.segment_starts_s.partition_point(|&s| s <= t_s + 1e-9).saturating_sub(1);
         let m = &mut self.vehicles[i];
-        let converged = f.range_error_m.abs() < CONVERGED_RANGE_M
-            && f.theta_le_rad.abs() < CONVERGED_ANGLE_RAD
-            && f.psi_le_rad.abs() < CONVERGED_ANGLE_RAD;
+        let converged = is_converged(f);
         if !converged {
-            m.last_unconverged_s = Some(t_s);
+            m.last_unconverged_s[segment] = Some(t_s);
         }
+        m.converged_at_end[segment] = converged;
         for (min, &c) in m.min_clearance_m.iter_mut().zip(clearances) {
             *min = min.min(c);
             m.collided |= c <= 0.0;
@@ -141,18 +148,19 @@ impl FormationMetrics {
         m.last = *f;
     }
 
-    /// Convergence time of vehicle `i`: the first instant after which it stayed converged
-    /// to the end [s]; `None` if it is not converged at the end.
-    pub(super) fn converged_s(&self, i: usize, dt_s: f64) -> Option<f64> {
+    /// Vehicle `i`'s convergence time in each motion segment, from the segment's start [s]:
+    /// the first instant after which it stayed converged to the segment's end; `None` where it
+    /// was not converged at that end. Element 0 is the convergence time from t = 0.
+    pub(super) fn converged_s(&self, i: usize, dt_s: f64) -> Vec<Option<f64>> {
         let m = &self.vehicles[i];
-        let f = &m.last;
-        let converged_now = f.range_error_m.abs() < CONVERGED_RANGE_M
-            && f.theta_le_rad.abs() < CONVERGED_ANGLE_RAD
-            && f.psi_le_rad.abs() < CONVERGED_ANGLE_RAD;
-        if !converged_now {
-            return None;
-        }
-        Some(m.last_unconverged_s.map_or(0.0, |t| t + dt_s))
+        self.segment_starts_s
+            .iter()
+            .enumerate()
+            .map(|(k, &start)| {
+                m.converged_at_end[k]
+                    .then(|| m.last_unconverged_s[k].map_or(0.0, |t| t + dt_s - start))
+            })
+            .collect()
     }
 
     /// The V₂ rate fit of vehicle `i`.
@@ -170,6 +178,13 @@ impl FormationMetrics {
         let from = self.vehicles.iter().filter_map(|m| m.last_constrained_s).fold(0.0, f64::max);
         fit_decay_rate(&self.total_v2, from + 1e-9, &self.switch_times_s)
     }
+}
+
+/// |r_e − c| < 0.1 m and |θ_le|, |ψ_le| < 1°.
+fn is_converged(f: &FormationFrame) -> bool {
+    f.range_error_m.abs() < CONVERGED_RANGE_M
+        && f.theta_le_rad.abs() < CONVERGED_ANGLE_RAD
+        && f.psi_le_rad.abs() < CONVERGED_ANGLE_RAD
 }
 
 #[cfg(test)]

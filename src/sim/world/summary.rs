@@ -42,9 +42,13 @@ pub struct VehicleSummary {
 /// One vehicle's formation results.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FormationSummary {
-    /// First instant after which |r_e − c| < 0.1 m and |θ_le|, |ψ_le| < 1° held to the end [s];
-    /// null if not converged at the end.
+    /// Time to converge from t = 0 [s]: the first instant after which |r_e − c| < 0.1 m and
+    /// |θ_le|, |ψ_le| < 1° held until the leaders' motion first changed (or the end); null if
+    /// not converged then.
     pub converged_s: Option<f64>,
+    /// For each later change of the leaders' motion, the time after it to converge again [s]
+    /// (same rule, to the next change or the end).
+    pub reconverged_s: Vec<Option<f64>>,
     /// r_e − c at the end [m].
     pub final_range_error_m: f64,
     /// u_le at the end [m/s].
@@ -124,7 +128,8 @@ impl Summary {
                     formation: metrics.map(|m| {
                         let last = &m.vehicles[vehicle].last;
                         FormationSummary {
-                            converged_s: m.converged_s(vehicle, dt_s),
+                            converged_s: m.converged_s(vehicle, dt_s)[0],
+                            reconverged_s: m.converged_s(vehicle, dt_s)[1..].to_vec(),
                             final_range_error_m: last.range_error_m,
                             final_u_le_mps: last.u_le_mps,
                             final_theta_le_rad: last.theta_le_rad,
