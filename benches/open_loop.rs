@@ -41,7 +41,7 @@ fn open_loop(c: &mut Criterion) {
 /// The integrator alone (no world bookkeeping), for comparison with the full step.
 fn rk4_only(c: &mut Criterion) {
     let w = world(1);
-    let model = w.models()[0].clone();
+    let model = w.plants()[0].model.clone();
     let act = w.frame().vehicles[0].command;
     let mut state = w.frame().vehicles[0].state;
     let mut group = c.benchmark_group("rk4_step");

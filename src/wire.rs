@@ -140,7 +140,6 @@ impl ClientMsg {
 }
 
 /// The `hello` message.
-#[allow(clippy::too_many_arguments)]
 pub fn hello(
     view: &SessionView,
     every: u64,

@@ -35,6 +35,11 @@ fn total_v2(f: &Frame) -> f64 {
 /// behind its leader, pointed at it, at 3 m/s. The leaders fly the paper's descending helix
 /// from t = 0, so the leader acceleration enters u̇^D throughout.
 fn theorem_scenario(derivatives: &str) -> Scenario {
+    theorem_scenario_at(derivatives, -30.0, 0.0)
+}
+
+/// The theorem scenario with the leaders' helix at `pitch_deg`.
+fn theorem_scenario_at(derivatives: &str, pitch_deg: f64, yaw_error_deg: f64) -> Scenario {
     let leaders = [[50.0, 30.0, 18.0], [50.0, 0.0, 1.0], [65.0, 0.0, 27.0], [35.0, 0.0, 27.0]];
     let offsets: [[f64; 3]; 4] =
         [[-10.0, 2.0, 1.0], [-8.0, -3.0, -2.0], [-12.0, 1.0, 2.0], [-9.0, -2.0, 0.0]];
@@ -44,10 +49,10 @@ fn theorem_scenario(derivatives: &str) -> Scenario {
         .map(|(l, o)| {
             let p = [l[0] + o[0], l[1] + o[1], l[2] + o[2]];
             let e = [-o[0], -o[1], -o[2]];
-            let psi = e[1].atan2(e[0]) / DEG;
+            let psi = e[1].atan2(e[0]) / DEG + yaw_error_deg;
             let theta = (-e[2]).atan2(e[0].hypot(e[1])) / DEG;
             format!(
-                r#"{{"initial": {{"position_m": [{}, {}, {}], "attitude_deg": [0, {theta}, {psi}], "velocity_mps": [3, 0, 0]}}}}"#,
+                r#"{{"initial": {{"position_m": [{}, {}, {}], "attitude_deg": [0, {theta}, {psi}], "velocity_mps": [3, 0.3, 0.6]}}}}"#,
                 p[0], p[1], p[2]
             )
         })
@@ -57,7 +62,7 @@ fn theorem_scenario(derivatives: &str) -> Scenario {
             "plant": "design_model", "vehicles": [{}],
             "control": {{"kind": "formation", "u_min_mps": null, "derivatives": "{derivatives}"}},
             "structure": {{"leaders_m": {leaders:?},
-                           "motion": [{{"from_s": 0, "speed_mps": 3, "pitch_deg": -15, "yaw_deg": 0, "yaw_rate_dps": -3.43775}}]}}}}"#,
+                           "motion": [{{"from_s": 0, "speed_mps": 3, "pitch_deg": {pitch_deg}, "yaw_deg": 0, "yaw_rate_dps": -3.43775}}]}}}}"#,
         vehicles.join(", ")
     );
     parse_scenario(&text).expect("the theorem scenario parses")
@@ -122,6 +127,47 @@ fn theorem_1_decay_holds_at_every_step_with_exact_derivatives() {
         checked += 1;
     }
     assert!(checked > 500, "only {checked} steps checked");
+}
+
+/// Eq. (29) as an identity: on the design model with exact derivatives, the rate of V₂ is
+/// −Σ [γ_R k_R (r_e − c)² + k_u u_le² + k_θ θ_le² + k_ψ ψ_le² + k_q e_q² + k_r e_r²].
+/// (The paper prints k_R (r_e − c)² in (18), (22), (29): substituting (9) into
+/// γ_R (r_e − c) ṙ_e gives γ_R k_R (r_e − c)², which is also what λ's 2k_R term assumes.)
+/// Checked over each step with the trapezoid rule (error O(dt²)).
+#[test]
+fn lyapunov_rate_equals_the_dissipation_of_eq_29() {
+    // A steep helix (−60°, sec θ = 2) and headings 25° off, so that misprint 2's sec θ matters.
+    let (frames, _, _) = run_all(&theorem_scenario_at("differentiated", -60.0, 25.0));
+    let g = shoal::sim::control::Gains::default();
+    let dissipation = |f: &Frame| -> f64 {
+        (0..f.vehicles.len())
+            .map(|i| {
+                let e = formation(f, i);
+                g.gamma_range * g.k_range * e.range_error_m.powi(2)
+                    + g.k_u * e.u_le_mps.powi(2)
+                    + g.k_theta * e.theta_le_rad.powi(2)
+                    + g.k_psi * e.psi_le_rad.powi(2)
+                    + g.k_q * e.e_q_radps.powi(2)
+                    + g.k_r * e.e_r_radps.powi(2)
+            })
+            .sum()
+    };
+    let v0 = total_v2(&frames[0]);
+    let mut worst = 0.0f64;
+    for pair in frames.windows(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        if total_v2(a) < 1e-6 * v0 {
+            break;
+        }
+        let dt = b.t_s - a.t_s;
+        let rate = (total_v2(b) - total_v2(a)) / dt;
+        let predicted = -0.5 * (dissipation(a) + dissipation(b));
+        worst = worst.max((rate - predicted).abs() / predicted.abs());
+    }
+    // Measured: 1.4 % at worst. Eq. (4) (θ_l = θ + θ_a, ψ_l = ψ + ψ_a as the direction of
+    // flight) is exact only when θ_a or ψ_a is zero, so (11) and hence (29) hold only to that
+    // order here. Undoing misprint fix 2's r_ref = α_r cos θ gives 35 %, fix 4 gives 6.7 %.
+    assert!(worst < 2e-2, "V̇₂ departs from −dissipation by {worst:e} (relative)");
 }
 
 /// Acceptance windows of the paper's scenario on REMUS (straight: 100–120 s, helix: 250–300 s).

@@ -23,7 +23,7 @@ use crate::sim::world::{Frame, VehicleFrame, World};
 use log::Pending;
 use pool::Scheduler;
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock, RwLockReadGuard, RwLockWriteGuard};
 use std::thread::JoinHandle;
 use store::{MemoryStore, SessionStore};
@@ -195,6 +195,8 @@ pub(crate) struct EngineInner {
     /// Bytes reserved by sessions in the store; the lock also serializes admission.
     admission: Mutex<usize>,
     next_seq: AtomicU64,
+    /// Set by `begin_shutdown`: no more admissions.
+    closing: AtomicBool,
     threads: Mutex<Vec<JoinHandle<()>>>,
 }
 
@@ -232,6 +234,7 @@ impl Engine {
             metrics: EngineMetrics::default(),
             admission: Mutex::new(0),
             next_seq: AtomicU64::new(0),
+            closing: AtomicBool::new(false),
             threads: Mutex::new(Vec::new()),
         });
         let mut threads = Vec::with_capacity(workers + 1);
@@ -294,7 +297,7 @@ impl Engine {
         let mut reserved = lock(&engine.admission);
         {
             let sched = engine.scheduler.lock();
-            if sched.shutdown {
+            if sched.shutdown || engine.closing.load(Ordering::Relaxed) {
                 return Err(SubmitError::ShuttingDown);
             }
             if sched.waiting.len() >= engine.config.max_queued {
@@ -498,17 +501,25 @@ impl Engine {
 
     /// Whether the engine accepts work (not shutting down, workers alive).
     pub fn is_ready(&self) -> bool {
-        !self.inner.scheduler.lock().shutdown
+        !self.inner.closing.load(Ordering::Relaxed)
+            && !self.inner.scheduler.lock().shutdown
             && lock(&self.inner.threads).iter().all(|t| !t.is_finished())
     }
 
-    /// Stops accepting sessions, cancels every live one (their streams end with `cancelled`),
-    /// and stops the threads once their current chunk is done.
-    pub fn shutdown(&self) {
+    /// Stops accepting sessions and cancels every live one: their streams end with
+    /// `end`/`cancelled` and the reason `server shutting down`. Sessions on a worker end at its
+    /// next cancel check (within one chunk).
+    pub fn begin_shutdown(&self) {
+        self.inner.closing.store(true, Ordering::Relaxed);
         for s in self.list() {
             self.cancel_session(&s, "server shutting down");
         }
-        // Sessions on a worker end at its next cancel check; give them a moment.
+    }
+
+    /// `begin_shutdown`, then waits (at most 2 s) for the sessions on workers to end and stops
+    /// the threads.
+    pub fn shutdown(&self) {
+        self.begin_shutdown();
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
         while std::time::Instant::now() < deadline
             && self.list().iter().any(|s| !s.status().is_final())

@@ -91,7 +91,9 @@ impl ApiError {
                         .collect(),
                 ),
             ),
-            Self::Internal(_) => ("the server failed; the request id identifies it in the log".into(), None),
+            Self::Internal(_) => {
+                ("the server failed; the request id identifies it in the log".into(), None)
+            }
             other => (other.to_string(), None),
         };
         Problem {
@@ -134,7 +136,8 @@ impl From<SubmitError> for ApiError {
     fn from(e: SubmitError) -> Self {
         match e {
             SubmitError::Invalid(e) => Self::InvalidScenario(e),
-            SubmitError::QueueFull { retry_after_s, .. } | SubmitError::MemoryFull { retry_after_s } => {
+            SubmitError::QueueFull { retry_after_s, .. }
+            | SubmitError::MemoryFull { retry_after_s } => {
                 Self::TooManyRequests { detail: e.to_string(), retry_after_s }
             }
             SubmitError::ShuttingDown => Self::Unavailable(e.to_string()),
@@ -155,11 +158,8 @@ impl ApiError {
 /// Middleware: every error response leaves as problem+json with `instance` and `request_id`,
 /// whoever produced it (a handler, a rejection, the timeout, the body limit, a panic).
 pub async fn problem_details(request: Request, next: Next) -> Response {
-    let request_id = request
-        .headers()
-        .get("x-request-id")
-        .and_then(|v| v.to_str().ok())
-        .map(str::to_string);
+    let request_id =
+        request.headers().get("x-request-id").and_then(|v| v.to_str().ok()).map(str::to_string);
     let path = request.uri().path().to_string();
     let response = next.run(request).await;
     let status = response.status();
@@ -191,7 +191,9 @@ pub async fn problem_details(request: Request, next: Next) -> Response {
             StatusCode::NOT_FOUND => format!("no resource at `{path}`"),
             StatusCode::METHOD_NOT_ALLOWED => format!("`{path}` does not take this method"),
             StatusCode::REQUEST_TIMEOUT => "the request took too long".to_string(),
-            s if s.is_server_error() => "the server failed; the request id identifies it in the log".to_string(),
+            s if s.is_server_error() => {
+                "the server failed; the request id identifies it in the log".to_string()
+            }
             s => s.canonical_reason().unwrap_or("bad request").to_lowercase(),
         };
         Problem {

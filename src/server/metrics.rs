@@ -66,29 +66,70 @@ impl ServerMetrics {
         }
         let gauges = [
             ("shoal_queue_depth", "Sessions waiting for a running slot.", stats.queue_depth as u64),
-            ("shoal_ready_depth", "Sessions ready to step, waiting for a worker.", stats.ready_depth as u64),
-            ("shoal_paced_sleeping", "Paced sessions asleep until their next frame.", stats.sleeping as u64),
+            (
+                "shoal_ready_depth",
+                "Sessions ready to step, waiting for a worker.",
+                stats.ready_depth as u64,
+            ),
+            (
+                "shoal_paced_sleeping",
+                "Paced sessions asleep until their next frame.",
+                stats.sleeping as u64,
+            ),
             ("shoal_running_slots_used", "Running slots in use.", stats.slots_used as u64),
             ("shoal_workers", "Worker threads.", engine.config().workers as u64),
-            ("shoal_log_reserved_bytes", "Memory reserved for frame logs.", stats.reserved_bytes as u64),
-            ("shoal_ws_clients", "Stream clients connected.", self.ws_clients.load(Ordering::Relaxed)),
+            (
+                "shoal_log_reserved_bytes",
+                "Memory reserved for frame logs.",
+                stats.reserved_bytes as u64,
+            ),
+            (
+                "shoal_ws_clients",
+                "Stream clients connected.",
+                self.ws_clients.load(Ordering::Relaxed),
+            ),
         ];
         for (name, help, v) in gauges {
             let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}");
         }
         let counters = [
             ("shoal_steps_total", "Integration steps simulated.", m.steps.load(Ordering::Relaxed)),
-            ("shoal_vehicle_steps_total", "Vehicle-steps simulated.", m.vehicle_steps.load(Ordering::Relaxed)),
-            ("shoal_frames_recorded_total", "Frames recorded into logs.", m.frames_recorded.load(Ordering::Relaxed)),
-            ("shoal_frames_sent_total", "Frames sent to stream clients.", self.frames_sent.load(Ordering::Relaxed)),
-            ("shoal_frames_dropped_total", "Frames skipped for clients that fell behind.", self.frames_dropped.load(Ordering::Relaxed)),
-            ("shoal_stream_messages_total", "Stream messages sent.", self.messages_sent.load(Ordering::Relaxed)),
-            ("shoal_sessions_created_total", "Sessions admitted.", m.sessions_created.load(Ordering::Relaxed)),
+            (
+                "shoal_vehicle_steps_total",
+                "Vehicle-steps simulated.",
+                m.vehicle_steps.load(Ordering::Relaxed),
+            ),
+            (
+                "shoal_frames_recorded_total",
+                "Frames recorded into logs.",
+                m.frames_recorded.load(Ordering::Relaxed),
+            ),
+            (
+                "shoal_frames_sent_total",
+                "Frames sent to stream clients.",
+                self.frames_sent.load(Ordering::Relaxed),
+            ),
+            (
+                "shoal_frames_dropped_total",
+                "Frames skipped for clients that fell behind.",
+                self.frames_dropped.load(Ordering::Relaxed),
+            ),
+            (
+                "shoal_stream_messages_total",
+                "Stream messages sent.",
+                self.messages_sent.load(Ordering::Relaxed),
+            ),
+            (
+                "shoal_sessions_created_total",
+                "Sessions admitted.",
+                m.sessions_created.load(Ordering::Relaxed),
+            ),
         ];
         for (name, help, v) in counters {
             let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}");
         }
-        let _ = writeln!(out, "# HELP shoal_sessions_rejected_total Submissions refused, by reason.");
+        let _ =
+            writeln!(out, "# HELP shoal_sessions_rejected_total Submissions refused, by reason.");
         let _ = writeln!(out, "# TYPE shoal_sessions_rejected_total counter");
         for (reason, v) in [
             ("queue_full", &m.rejected_queue_full),
@@ -101,7 +142,8 @@ impl ServerMetrics {
                 v.load(Ordering::Relaxed)
             );
         }
-        let _ = writeln!(out, "# HELP shoal_http_requests_total HTTP requests by route and status.");
+        let _ =
+            writeln!(out, "# HELP shoal_http_requests_total HTTP requests by route and status.");
         let _ = writeln!(out, "# TYPE shoal_http_requests_total counter");
         for ((method, route, status), n) in crate::engine::lock(&self.requests).iter() {
             let _ = writeln!(
@@ -124,8 +166,10 @@ impl ServerMetrics {
                 "shoal_http_request_duration_seconds_bucket{{{labels},le=\"+Inf\"}} {}",
                 h.count
             );
-            let _ = writeln!(out, "shoal_http_request_duration_seconds_sum{{{labels}}} {}", h.sum_s);
-            let _ = writeln!(out, "shoal_http_request_duration_seconds_count{{{labels}}} {}", h.count);
+            let _ =
+                writeln!(out, "shoal_http_request_duration_seconds_sum{{{labels}}} {}", h.sum_s);
+            let _ =
+                writeln!(out, "shoal_http_request_duration_seconds_count{{{labels}}} {}", h.count);
         }
         out
     }
@@ -146,6 +190,11 @@ pub async fn track(State(state): State<super::AppState>, request: Request, next:
         .map(|p| p.as_str().to_string())
         .unwrap_or_else(|| "unmatched".to_string());
     let response = next.run(request).await;
-    state.metrics.observe(&method, &route, response.status().as_u16(), started.elapsed().as_secs_f64());
+    state.metrics.observe(
+        &method,
+        &route,
+        response.status().as_u16(),
+        started.elapsed().as_secs_f64(),
+    );
     response
 }

@@ -10,6 +10,7 @@ mod extract;
 mod metrics;
 mod openapi;
 mod routes;
+pub mod static_files;
 mod ws;
 
 pub use error::{ApiError, PROBLEM_JSON};
@@ -116,7 +117,12 @@ pub fn app(state: AppState) -> Router {
             state.config.request_timeout,
         ));
     let streams = Router::new().route("/api/v1/sessions/{id}/stream", get(ws::stream));
+    let dashboard = Router::new()
+        .route("/", get(static_files::index))
+        .route("/web/{*path}", get(static_files::file))
+        .route("/static/{*path}", get(static_files::file));
     rest.merge(streams)
+        .merge(dashboard)
         .fallback(routes::not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(state.config.body_limit_bytes))
@@ -161,22 +167,34 @@ impl Server {
         &self.state
     }
 
-    /// Serves until `signal` completes, then shuts down gracefully: stop admitting, cancel the
-    /// live sessions (their streams end with `end`/`cancelled`), close the sockets with 1001,
-    /// wait for in-flight requests, stop the workers.
-    pub async fn run(self, signal: impl Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
+    /// Serves until `signal` completes, then shuts down gracefully: stop admitting and cancel
+    /// the live sessions (their streams send `summary` and `end`/`cancelled`, then close
+    /// normally), give streams the grace period to finish, close the rest with 1001 (going
+    /// away), wait for in-flight requests (at most the grace period), stop the workers.
+    pub async fn run(
+        self,
+        signal: impl Future<Output = ()> + Send + 'static,
+    ) -> std::io::Result<()> {
         let Self { listener, state } = self;
         let app = app(state.clone());
         let (done_tx, done_rx) = tokio::sync::oneshot::channel::<()>();
         let st = state.clone();
+        let grace = state.config.shutdown_grace;
         let graceful = async move {
             signal.await;
             tracing::info!("shutting down");
+            let engine = st.engine.clone();
+            let _ = tokio::task::spawn_blocking(move || engine.begin_shutdown()).await;
+            let deadline = tokio::time::Instant::now() + grace;
+            while st.metrics.ws_clients.load(Ordering::Relaxed) > 0
+                && tokio::time::Instant::now() < deadline
+            {
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
             st.shutdown.send_replace(true);
             let _ = done_tx.send(());
         };
         let server = axum::serve(listener, app).with_graceful_shutdown(graceful);
-        let grace = state.config.shutdown_grace;
         let hard_stop = async move {
             let _ = done_rx.await;
             tokio::time::sleep(grace).await;
@@ -185,12 +203,11 @@ impl Server {
             r = server => r?,
             () = hard_stop => tracing::warn!("connections still open after {grace:?}; stopping anyway"),
         }
-        // Streams see the flag and close; give them the grace period.
-        let deadline = tokio::time::Instant::now() + grace;
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(1);
         while state.metrics.ws_clients.load(Ordering::Relaxed) > 0
             && tokio::time::Instant::now() < deadline
         {
-            tokio::time::sleep(Duration::from_millis(20)).await;
+            tokio::time::sleep(Duration::from_millis(10)).await;
         }
         let engine = state.engine.clone();
         let _ = tokio::task::spawn_blocking(move || engine.shutdown()).await;
@@ -222,7 +239,8 @@ pub async fn shutdown_signal() {
 
 /// `shoal serve`: builds the async runtime, serves until SIGINT/SIGTERM.
 pub fn serve_blocking(config: ServerConfig) -> std::io::Result<()> {
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().thread_name("shoal-io").build()?;
+    let runtime =
+        tokio::runtime::Builder::new_multi_thread().enable_all().thread_name("shoal-io").build()?;
     runtime.block_on(async move {
         let server = Server::bind(config).await?;
         let addr = server.local_addr()?;

@@ -36,7 +36,9 @@ impl utoipa::PartialSchema for ScenarioDocument {
 impl ToSchema for ScenarioDocument {}
 
 /// Runs CPU work off the async threads.
-async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> Result<T, ApiError> {
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> T + Send + 'static,
+) -> Result<T, ApiError> {
     tokio::task::spawn_blocking(f)
         .await
         .map_err(|e| ApiError::Internal(format!("blocking task failed: {e}")))
@@ -74,7 +76,10 @@ fn info(session: &Session, with_summary: bool) -> SessionInfo {
             body = Problem, content_type = "application/problem+json"),
         (status = 503, description = "Shutting down", body = Problem, content_type = "application/problem+json"),
     ))]
-pub async fn create_session(State(state): State<AppState>, Body(body): Body) -> Result<Response, ApiError> {
+pub async fn create_session(
+    State(state): State<AppState>,
+    Body(body): Body,
+) -> Result<Response, ApiError> {
     let engine = state.engine.clone();
     let session = blocking(move || -> Result<Arc<Session>, ApiError> {
         let scenario = parse_body(&body)?;
@@ -124,7 +129,8 @@ pub async fn list_sessions(
     let total = all.len();
     let sessions: Vec<SessionInfo> =
         all.iter().skip(offset).take(limit).map(|s| info(s, false)).collect();
-    let next_offset = (offset.saturating_add(sessions.len()) < total).then(|| offset + sessions.len());
+    let next_offset =
+        (offset.saturating_add(sessions.len()) < total).then(|| offset + sessions.len());
     Ok(Json(SessionPage { sessions, total, offset, limit, next_offset }))
 }
 
@@ -139,7 +145,10 @@ fn find(state: &AppState, id: &uuid::Uuid) -> Result<Arc<Session>, ApiError> {
         (status = 200, description = "The session", body = SessionInfo),
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
     ))]
-pub async fn get_session(State(state): State<AppState>, SessionId(id): SessionId) -> Result<Json<SessionInfo>, ApiError> {
+pub async fn get_session(
+    State(state): State<AppState>,
+    SessionId(id): SessionId,
+) -> Result<Json<SessionInfo>, ApiError> {
     let session = find(&state, &id)?;
     Ok(Json(info(&session, true)))
 }
@@ -151,7 +160,10 @@ pub async fn get_session(State(state): State<AppState>, SessionId(id): SessionId
         (status = 200, description = "The session after the cancel", body = SessionInfo),
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
     ))]
-pub async fn cancel_session(State(state): State<AppState>, SessionId(id): SessionId) -> Result<Json<SessionInfo>, ApiError> {
+pub async fn cancel_session(
+    State(state): State<AppState>,
+    SessionId(id): SessionId,
+) -> Result<Json<SessionInfo>, ApiError> {
     let session = state
         .engine
         .cancel(&id, "cancelled by a client")
@@ -167,7 +179,10 @@ pub async fn cancel_session(State(state): State<AppState>, SessionId(id): Sessio
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "Already ended", body = Problem, content_type = "application/problem+json"),
     ))]
-pub async fn pause_session(State(state): State<AppState>, SessionId(id): SessionId) -> Result<Json<SessionInfo>, ApiError> {
+pub async fn pause_session(
+    State(state): State<AppState>,
+    SessionId(id): SessionId,
+) -> Result<Json<SessionInfo>, ApiError> {
     let session = state.engine.pause(&id).map_err(|e| ApiError::control(e, &id.to_string()))?;
     Ok(Json(info(&session, false)))
 }
@@ -180,7 +195,10 @@ pub async fn pause_session(State(state): State<AppState>, SessionId(id): Session
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "Already ended", body = Problem, content_type = "application/problem+json"),
     ))]
-pub async fn resume_session(State(state): State<AppState>, SessionId(id): SessionId) -> Result<Json<SessionInfo>, ApiError> {
+pub async fn resume_session(
+    State(state): State<AppState>,
+    SessionId(id): SessionId,
+) -> Result<Json<SessionInfo>, ApiError> {
     let session = state.engine.resume(&id).map_err(|e| ApiError::control(e, &id.to_string()))?;
     Ok(Json(info(&session, false)))
 }
@@ -192,7 +210,10 @@ pub async fn resume_session(State(state): State<AppState>, SessionId(id): Sessio
         (status = 204, description = "Deleted"),
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
     ))]
-pub async fn delete_session(State(state): State<AppState>, SessionId(id): SessionId) -> Result<StatusCode, ApiError> {
+pub async fn delete_session(
+    State(state): State<AppState>,
+    SessionId(id): SessionId,
+) -> Result<StatusCode, ApiError> {
     state.engine.delete(&id).map_err(|e| ApiError::control(e, &id.to_string()))?;
     Ok(StatusCode::NO_CONTENT)
 }
@@ -292,7 +313,10 @@ pub async fn get_preset(Path(name): Path<String>) -> Result<Response, ApiError> 
         (status = 422, description = "Invalid; `errors` lists each problem with its JSON path",
             body = Problem, content_type = "application/problem+json"),
     ))]
-pub async fn validate_scenario(State(state): State<AppState>, Body(body): Body) -> Result<Json<ValidationOk>, ApiError> {
+pub async fn validate_scenario(
+    State(state): State<AppState>,
+    Body(body): Body,
+) -> Result<Json<ValidationOk>, ApiError> {
     let engine = state.engine.clone();
     let ok = blocking(move || -> Result<ValidationOk, ApiError> {
         let scenario = parse_body(&body)?;

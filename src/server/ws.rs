@@ -7,10 +7,13 @@
 use super::AppState;
 use super::error::ApiError;
 use super::extract::{ApiQuery, SessionId};
-use crate::engine::{Engine, Entry, Session};
+use crate::engine::{ControlError, Engine, Entry, Session};
 use crate::wire::{self, ClientMsg, Encoding};
 use axum::extract::State;
-use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade, rejection::WebSocketUpgradeRejection};
+use axum::extract::ws::{
+    CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade,
+    rejection::WebSocketUpgradeRejection,
+};
 use axum::response::Response;
 use futures_util::stream::{SplitSink, SplitStream};
 use futures_util::{SinkExt, StreamExt};
@@ -57,7 +60,8 @@ pub async fn stream(
     ApiQuery(q): ApiQuery<StreamParams>,
     upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
-    let session = state.engine.get(&id).ok_or_else(|| ApiError::NotFound(format!("no session `{id}`")))?;
+    let session =
+        state.engine.get(&id).ok_or_else(|| ApiError::NotFound(format!("no session `{id}`")))?;
     let every = q.every.unwrap_or(1);
     if every == 0 {
         return Err(ApiError::BadRequest("every must be at least 1".into()));
@@ -66,16 +70,20 @@ pub async fn stream(
     if max_lag == 0 {
         return Err(ApiError::BadRequest("max_lag must be at least 1".into()));
     }
-    let upgrade = upgrade
-        .map_err(|e| ApiError::BadRequest(format!("this route needs a WebSocket upgrade: {}", e.body_text())))?;
-    let params = Params { every, from: q.from.unwrap_or(0), encoding: q.encoding.unwrap_or_default(), max_lag };
-    Ok(upgrade
-        .max_message_size(64 << 10)
-        .on_upgrade(move |socket| async move {
-            state.metrics.ws_clients.fetch_add(1, Ordering::Relaxed);
-            run_stream(socket, &state, session, params).await;
-            state.metrics.ws_clients.fetch_sub(1, Ordering::Relaxed);
-        }))
+    let upgrade = upgrade.map_err(|e| {
+        ApiError::BadRequest(format!("this route needs a WebSocket upgrade: {}", e.body_text()))
+    })?;
+    let params = Params {
+        every,
+        from: q.from.unwrap_or(0),
+        encoding: q.encoding.unwrap_or_default(),
+        max_lag,
+    };
+    Ok(upgrade.max_message_size(64 << 10).on_upgrade(move |socket| async move {
+        state.metrics.ws_clients.fetch_add(1, Ordering::Relaxed);
+        run_stream(socket, &state, session, params).await;
+        state.metrics.ws_clients.fetch_sub(1, Ordering::Relaxed);
+    }))
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -152,7 +160,8 @@ impl Writer<'_> {
     }
 
     async fn close(mut self, code: u16, reason: &'static str) {
-        let frame = Message::Close(Some(CloseFrame { code, reason: Utf8Bytes::from_static(reason) }));
+        let frame =
+            Message::Close(Some(CloseFrame { code, reason: Utf8Bytes::from_static(reason) }));
         let _ = tokio::time::timeout(Duration::from_secs(1), async {
             let _ = self.sink.send(frame).await;
             let _ = self.sink.close().await;
@@ -220,7 +229,12 @@ async fn write_log(w: &mut Writer<'_>, session: &Session, p: Params) -> Result<(
                 Some(Entry::Event(e)) => e.step,
                 None => 0,
             };
-            w.push_text(wire::gap(from_step, step_of(last_skipped_at), skipped_frames, skipped_events));
+            w.push_text(wire::gap(
+                from_step,
+                step_of(last_skipped_at),
+                skipped_frames,
+                skipped_events,
+            ));
             w.state.metrics.frames_dropped.fetch_add(skipped_frames, Ordering::Relaxed);
             cursor = resume_at;
             frames_passed = newest;
@@ -228,6 +242,13 @@ async fn write_log(w: &mut Writer<'_>, session: &Session, p: Params) -> Result<(
         }
         if read.entries.is_empty() {
             if let Some(end) = read.end {
+                // Replies to control messages already answered come before the end.
+                while let Ok(reply) = w.controls.try_recv() {
+                    w.replies.push(reply);
+                }
+                for reply in std::mem::take(&mut w.replies) {
+                    w.push_text(reply);
+                }
                 if let Some(summary) = &end.summary {
                     w.push_text(wire::summary(summary));
                 }
@@ -286,11 +307,23 @@ async fn read_client(
     while let Some(Ok(message)) = source.next().await {
         let reply = match message {
             Message::Text(text) => match serde_json::from_str::<ClientMsg>(text.as_str()) {
+                Ok(ClientMsg::Cancel) => {
+                    // Acknowledge first, so that the ack reaches the client before the `end`
+                    // the cancel causes.
+                    let ended = engine.get(&id).is_none_or(|s| s.status().is_final());
+                    let detail = ended.then(|| ControlError::Ended.to_string());
+                    if replies.send(wire::ack(Some("cancel"), detail)).await.is_err() {
+                        break;
+                    }
+                    if !ended {
+                        let _ = engine.cancel(&id, "cancelled by a client");
+                    }
+                    continue;
+                }
                 Ok(m) => {
                     let result = match m {
                         ClientMsg::Pause => engine.pause(&id).map(|_| ()),
-                        ClientMsg::Resume => engine.resume(&id).map(|_| ()),
-                        ClientMsg::Cancel => engine.cancel(&id, "cancelled by a client").map(|_| ()),
+                        _ => engine.resume(&id).map(|_| ()),
                     };
                     wire::ack(Some(m.action()), result.err().map(|e| e.to_string()))
                 }
@@ -301,7 +334,9 @@ async fn read_client(
                     )),
                 ),
             },
-            Message::Binary(_) => wire::ack(None, Some("binary messages are not understood".into())),
+            Message::Binary(_) => {
+                wire::ack(None, Some("binary messages are not understood".into()))
+            }
             Message::Close(_) => break,
             Message::Ping(_) | Message::Pong(_) => continue,
         };

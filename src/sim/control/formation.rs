@@ -29,7 +29,7 @@
 //! `shared/paper/`; equation numbers are the paper's).
 
 use super::potential::Potential;
-use crate::sim::model::{Actuators, Plant, VehicleState, rotation_zyx};
+use crate::sim::model::{Actuators, EulerTrig, Plant, VehicleState};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -404,9 +404,9 @@ pub fn wrap_angle(x: f64) -> f64 {
     if y == -PI { PI } else { y }
 }
 
-/// sin(x)/x, 1 at 0.
-fn sinc(x: f64) -> f64 {
-    if x.abs() < 1e-4 { 1.0 - x * x / 6.0 } else { x.sin() / x }
+/// sin(x)/x given sin(x): 1 at 0.
+fn sinc_of(x: f64, sin_x: f64) -> f64 {
+    if x.abs() < 1e-4 { 1.0 - x * x / 6.0 } else { sin_x / x }
 }
 
 /// Floor of ρ_e = ‖(x_e, y_e)‖ (leader straight above or below) and of r_e [m].
@@ -431,20 +431,24 @@ pub struct LawConfig<'a> {
 
 /// Evaluates Eqs. (3)–(9), (19)–(21) and the Step 2 feedback terms for one vehicle.
 /// `obstacle_points` are the closest points P_iq of the obstacles in Ω_i.
+/// `trig` holds the sines and cosines of the state's Euler angles (shared with the caller's
+/// sonar and with the drift).
 pub fn evaluate(
     cfg: &LawConfig<'_>,
     plant: &Plant,
     state: &VehicleState,
+    trig: &EulerTrig,
     leader: &LeaderMotion,
     obstacle_points: &[Vector3<f64>],
 ) -> LawEval {
     let g = &cfg.gains;
     let (eta, nu) = (&state.eta, &state.nu);
-    let (phi, theta, psi) = (eta[3], eta[4], eta[5]);
+    let (theta, psi) = (eta[4], eta[5]);
+    let c_theta = trig.theta().1;
     let (u, v, w) = (nu[0], nu[1], nu[2]);
     let (q, r) = (nu[4], nu[5]);
     let p = Vector3::new(eta[0], eta[1], eta[2]);
-    let p_dot = rotation_zyx(phi, theta, psi) * Vector3::new(u, v, w);
+    let p_dot = trig.rotation() * Vector3::new(u, v, w);
 
     // Eqs. (5), (7) and their exact derivatives (section 3 of the model notes).
     let e = leader.position - p;
@@ -505,25 +509,31 @@ pub fn evaluate(
 
     // Λ_u, Λ_θ, Λ_ψ of Eq. (18), with (θ^D + θ_l)/2 := θ^D − θ_le/2 and likewise for ψ.
     let gg = g.gamma_gamma;
-    let (s_td, c_td) = theta_d.sin_cos();
-    let (s_pd, c_pd) = psi_d.sin_cos();
+    // In path following the desired angles are the line of sight's: their trig is exact from e.
+    let ((s_td, c_td), (s_pd, c_pd)) = match cfg.mode {
+        Mode::PathFollowing => ((-e.z / r_e, rho_e / r_e), (e.y / rho_e, e.x / rho_e)),
+        Mode::PathTracking => (theta_d.sin_cos(), psi_d.sin_cos()),
+    };
+    let c_theta_b = rho_e / r_e;
     let lambda_u = g.gamma_range * range_error
         + gg * (a_vec.x * c_td * c_pd + a_vec.y * c_td * s_pd - a_vec.z * s_td);
     let (s_half_t, c_half_t) = (theta_d - 0.5 * theta_le).sin_cos();
-    let lambda_theta = sinc(0.5 * theta_le)
+    let sin_half_theta_le = (0.5 * theta_le).sin();
+    let lambda_theta = sinc_of(0.5 * theta_le, sin_half_theta_le)
         * u_l
-        * (g.gamma_range * range_error * (0.5 * theta_le).sin()
+        * (g.gamma_range * range_error * sin_half_theta_le
             - gg * (a_vec.x * c_pd * s_half_t + a_vec.z * c_half_t + a_vec.y * s_pd * s_half_t));
     let (s_half_p, c_half_p) = (psi_d - 0.5 * psi_le).sin_cos();
     let c_theta_l = theta_l.cos();
-    let lambda_psi = sinc(0.5 * psi_le)
+    let sin_half_psi_le = (0.5 * psi_le).sin();
+    let lambda_psi = sinc_of(0.5 * psi_le, sin_half_psi_le)
         * u_l
-        * (g.gamma_range * range_error * c_theta_l * theta_b.cos() * (0.5 * psi_le).sin()
+        * (g.gamma_range * range_error * c_theta_l * c_theta_b * sin_half_psi_le
             - gg * c_theta_l * (a_vec.x * s_half_p - a_vec.y * c_half_p));
 
     // Eq. (19): thrust. f_ul = (u f_u + v f_v + w f_w)/u_l (misprint fix 4); the input gain
     // is b_u cos θ_a cos ψ_a = b_u u/u_l.
-    let drift0 = plant.drift_without_thrust(state);
+    let drift0 = plant.drift_without_thrust_trig(state, trig);
     let u_l_safe = u_l.max(RANGE_FLOOR_M);
     let f_ul = (u * drift0[0] + v * drift0[1] + w * drift0[2]) / u_l_safe;
     let b_ul = plant.b_u() * u / u_l_safe;
@@ -543,12 +553,12 @@ pub fn evaluate(
     // Eqs. (20), (21), then r_ref = α_r cos θ (fix 2).
     let alpha_q = theta_d_dot - theta_a_dot + (g.k_theta * theta_le + lambda_theta) / g.gamma_theta;
     let alpha_r = psi_d_dot - psi_a_dot + (g.k_psi * psi_le + lambda_psi) / g.gamma_psi;
-    let r_ref = alpha_r * theta.cos();
+    let r_ref = alpha_r * c_theta;
     let e_q = alpha_q - q;
     let e_r = r_ref - r;
     // Feedback parts of Eqs. (27) and (28) (fix 2: γ_ψ sec θ ψ_le).
     let g_q = (g.k_q * e_q + g.gamma_theta * theta_le) / g.gamma_q;
-    let g_r = (g.k_r * e_r + g.gamma_psi * psi_le / theta.cos()) / g.gamma_r;
+    let g_r = (g.k_r * e_r + g.gamma_psi * psi_le / c_theta) / g.gamma_r;
 
     // Eq. (25), this vehicle's share.
     let v2 = 0.5

@@ -239,7 +239,7 @@ impl VehicleModel {
 
     /// [`Self::forces_without_fins`] with the attitude's sines and cosines given.
     #[inline(always)]
-    fn forces_without_fins_trig(
+    pub fn forces_without_fins_trig(
         &self,
         state: &VehicleState,
         trig: &EulerTrig,
@@ -420,7 +420,7 @@ pub fn eta_dot(eta: &Vector6<f64>, nu: &Vector6<f64>) -> Vector6<f64> {
 
 /// (sin, cos) of φ, θ, ψ, computed once per right-hand-side evaluation.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct EulerTrig {
+pub struct EulerTrig {
     phi: (f64, f64),
     theta: (f64, f64),
     psi: (f64, f64),
@@ -428,8 +428,20 @@ pub(crate) struct EulerTrig {
 
 impl EulerTrig {
     #[inline(always)]
-    pub(crate) fn of(eta: &Vector6<f64>) -> Self {
+    pub fn of(eta: &Vector6<f64>) -> Self {
         Self { phi: eta[3].sin_cos(), theta: eta[4].sin_cos(), psi: eta[5].sin_cos() }
+    }
+
+    /// R_zyx(φ, θ, ψ), body → NED.
+    #[inline]
+    pub fn rotation(&self) -> Matrix3<f64> {
+        rotation_from_sin_cos(self.phi, self.theta, self.psi)
+    }
+
+    /// (sin θ, cos θ).
+    #[inline]
+    pub fn theta(&self) -> (f64, f64) {
+        self.theta
     }
 
     /// The trig of the angles (φ + dφ, θ + dθ, ψ + dψ), where `eta` holds them.

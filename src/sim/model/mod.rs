@@ -8,7 +8,9 @@ mod integrator;
 mod params;
 mod plant;
 
-pub use dynamics::{Actuators, ModelError, VehicleModel, VehicleState, eta_dot, rotation_zyx};
+pub use dynamics::{
+    Actuators, EulerTrig, ModelError, VehicleModel, VehicleState, eta_dot, rotation_zyx,
+};
 pub use integrator::{FLUSH_TO_ZERO_BELOW, rk4_step, rk4_step_with};
 pub use params::{ParamError, VEHICLE_PRESETS, VehicleParams};
 pub use plant::{DESIGN_MODEL_FIN_SPEED_MPS, Plant, PlantKind};

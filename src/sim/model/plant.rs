@@ -7,7 +7,7 @@
 //!   φ = p = 0, f = the 6-DOF drift with the fins at zero, and the inputs entering only u̇, q̇,
 //!   ṙ through constant gains (b_q, b_r evaluated at 3 m/s). Theorem 1 holds exactly on it.
 
-use super::dynamics::{Actuators, VehicleModel, VehicleState, eta_dot};
+use super::dynamics::{Actuators, EulerTrig, VehicleModel, VehicleState, eta_dot};
 use super::integrator::{rk4_step, rk4_step_with};
 use nalgebra::Vector6;
 use serde::{Deserialize, Serialize};
@@ -70,7 +70,17 @@ impl Plant {
 
     /// The drift f with the fins and the thrust at zero.
     pub fn drift_without_thrust(&self, state: &VehicleState) -> Vector6<f64> {
-        let mut d = self.model.apply_mass_inverse(&self.model.forces_without_fins(state, 0.0));
+        self.drift_without_thrust_trig(state, &EulerTrig::of(&state.eta))
+    }
+
+    /// [`Self::drift_without_thrust`] with the attitude's trig given.
+    pub fn drift_without_thrust_trig(
+        &self,
+        state: &VehicleState,
+        trig: &EulerTrig,
+    ) -> Vector6<f64> {
+        let f = self.model.forces_without_fins_trig(state, trig, 0.0);
+        let mut d = self.model.apply_mass_inverse(&f);
         if self.kind == PlantKind::DesignModel {
             d[3] = 0.0;
         }

@@ -370,8 +370,9 @@ fn check_obstacles(c: &mut Checker, obstacles: &[Obstacle]) {
                     c.err(format!("{p}.center_m"), "expected 2 finite numbers");
                 }
                 c.positive(&format!("{p}.radius_m"), cy.radius_m);
+                // Written so that NaN also fails.
                 if let (Some(top), Some(bottom)) = (cy.z_min_m, cy.z_max_m)
-                    && !(top < bottom)
+                    && top.partial_cmp(&bottom) != Some(std::cmp::Ordering::Less)
                 {
                     c.err(format!("{p}.z_max_m"), "must be greater than z_min_m");
                 }

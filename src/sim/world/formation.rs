@@ -10,7 +10,7 @@ use crate::sim::control::CommandFilter;
 use crate::sim::control::formation::{
     Derivatives, Formation, LawConfig, LawEval, LeaderMotion, evaluate, fin_command,
 };
-use crate::sim::model::{Actuators, Plant, VehicleState, rotation_zyx};
+use crate::sim::model::{Actuators, EulerTrig, Plant, VehicleState};
 use nalgebra::{Matrix2, Vector2, Vector3, Vector6};
 
 /// Step of the directional derivative in `differentiated` mode [s].
@@ -111,7 +111,8 @@ impl FormationRun {
     ) -> VehicleUpdate {
         let leader = self.structure.leader(i, t_s);
         let p = Vector3::new(state.eta[0], state.eta[1], state.eta[2]);
-        let r_nb = rotation_zyx(state.eta[3], state.eta[4], state.eta[5]);
+        let trig = EulerTrig::of(&state.eta);
+        let r_nb = trig.rotation();
         let push =
             |events: &mut Vec<Event>, kind| events.push(Event { step, t_s, vehicle: i, kind });
 
@@ -145,9 +146,13 @@ impl FormationRun {
 
         let trapped = vc.trapped;
         let cfg = self.config(&leader, trapped);
-        let eval = evaluate(&cfg, plant, state, &leader, &self.points);
+        let eval = evaluate(&cfg, plant, state, &trig, &leader, &self.points);
 
         let wanted = match self.spec.derivatives {
+            // Assumption 3: the vessel sets u^D = 0 for a trapped vehicle and takes it over (a new
+            // leader, or recovery). The laws need u > 0 (Assumption 1), so the vehicle is not
+            // steered to a stop: thrust and fins go to zero and it coasts.
+            _ if trapped => Actuators::default(),
             Derivatives::CommandFilter => {
                 let omega = self.spec.command_filter.omega_radps;
                 let zeta = self.spec.command_filter.zeta;
@@ -233,7 +238,8 @@ impl FormationRun {
                 .filter(|(k, _)| mask & (1u64 << k) != 0)
                 .map(|(_, o)| o.closest(&p).point)
                 .collect();
-            let e = evaluate(&self.config(&leader, trapped), plant, s, &leader, &points);
+            let trig = EulerTrig::of(&s.eta);
+            let e = evaluate(&self.config(&leader, trapped), plant, s, &trig, &leader, &points);
             Vector2::new(e.alpha_q, e.r_ref)
         };
         let h = DIFFERENTIATION_STEP_S;

@@ -57,6 +57,8 @@ struct Segment {
     t0: f64,
     u: f64,
     theta: f64,
+    /// (sin θ, cos θ), formed once.
+    theta_sin_cos: (f64, f64),
     psi0: f64,
     psi_rate: f64,
     /// Reference-point position at t0.
@@ -90,7 +92,7 @@ impl Segment {
     /// Reference-point position, velocity and acceleration at `t` ≥ t0, and ψ(t).
     fn at(&self, t: f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>, f64) {
         let tau = t - self.t0;
-        let (st, ct) = self.theta.sin_cos();
+        let (st, ct) = self.theta_sin_cos;
         let psi = self.psi0 + self.psi_rate * tau;
         let (sp, cp) = psi.sin_cos();
         // ∫ cos(ψ₀ + r s) ds = τ cos(ψ₀ + rτ/2) sinc(rτ/2), likewise for sin: exact, and
@@ -128,6 +130,7 @@ impl VirtualStructure {
                 t0: m.from_s,
                 u: m.speed_mps,
                 theta: m.pitch_deg.to_radians(),
+                theta_sin_cos: m.pitch_deg.to_radians().sin_cos(),
                 psi0: m.yaw_deg.map(f64::to_radians).unwrap_or(psi_prev),
                 psi_rate: m.yaw_rate_dps.unwrap_or(0.0).to_radians(),
                 p0,
