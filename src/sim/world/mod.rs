@@ -96,7 +96,7 @@ pub struct Frame {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
     /// A state left the finite numbers or the scenario's sanity bounds.
-    #[error("vehicle {vehicle}: {quantity} at t={t_s} s")]
+    #[error("vehicle {vehicle}: {quantity} at t={t_s:.3} s")]
     Diverged {
         /// Vehicle index.
         vehicle: usize,
