@@ -406,6 +406,8 @@ async fn a_full_queue_answers_429_with_retry_after() {
     let mut paced = turn(600.0, 1, 0.1);
     paced["realtime_factor"] = json!(1.0);
     let running = server.submit(&paced).await;
+    // The one running slot is taken once a worker has picked the first session up.
+    server.wait_status(&running, &["running"], Duration::from_secs(30)).await;
     let q1 = server.submit(&paced).await;
     let _q2 = server.submit(&paced).await;
     assert_eq!(server.session(&q1).await["status"], "queued");
