@@ -181,9 +181,11 @@ fn check_vehicle(c: &mut Checker, i: usize, v: &super::VehicleSpec) {
         ),
         Some(preset) => {
             let mut overrides_ok = true;
+            // Serializes the whole parameter set: once per vehicle, not once per override.
+            let known = VehicleParams::names();
             for (name, value) in &v.params {
                 let path = format!("{base}.params.{name}");
-                if !VehicleParams::names().iter().any(|n| n == name) {
+                if !known.iter().any(|n| n == name) {
                     c.err(path, format!("unknown parameter of model `{}`", v.model));
                     overrides_ok = false;
                 } else if let Some(x) = value {

@@ -127,9 +127,10 @@ impl Summary {
                     peak_speed_mps: peak,
                     formation: metrics.map(|m| {
                         let last = &m.vehicles[vehicle].last;
+                        let converged = m.converged_s(vehicle, dt_s);
                         FormationSummary {
-                            converged_s: m.converged_s(vehicle, dt_s)[0],
-                            reconverged_s: m.converged_s(vehicle, dt_s)[1..].to_vec(),
+                            converged_s: converged[0],
+                            reconverged_s: converged[1..].to_vec(),
                             final_range_error_m: last.range_error_m,
                             final_u_le_mps: last.u_le_mps,
                             final_theta_le_rad: last.theta_le_rad,
