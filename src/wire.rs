@@ -564,6 +564,8 @@ pub struct SessionLinks {
     pub trajectory: String,
     /// Cancel it.
     pub cancel: String,
+    /// The scenario document as submitted.
+    pub scenario: String,
 }
 
 /// A session as the REST API shows it.
@@ -640,6 +642,7 @@ impl SessionInfo {
                 stream: format!("{base}/stream"),
                 trajectory: format!("{base}/trajectory"),
                 cancel: format!("{base}/cancel"),
+                scenario: format!("{base}/scenario"),
                 self_: base,
             },
         }

@@ -208,6 +208,11 @@ async fn a_full_session_streams_end_to_end_and_ends_where_shoal_run_ends() {
         "trajectory CSV differs from shoal run's"
     );
 
+    // The scenario endpoint gives back the document as submitted (post_json serialised `doc`).
+    let served_doc = server.get(&format!("/api/v1/sessions/{id}/scenario")).await;
+    assert_eq!(served_doc.status(), 200);
+    assert_eq!(served_doc.text().await.unwrap(), serde_json::to_string(&doc).unwrap());
+
     let last = fs.last().unwrap();
     for (vehicle, row) in last_rows(&cli_csv, scenario.vehicles.len()).iter().enumerate() {
         let v = &last["vehicles"][vehicle];

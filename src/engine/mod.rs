@@ -267,9 +267,14 @@ impl Engine {
         &self.inner.metrics
     }
 
-    /// Validates `scenario`, builds its world and admits it. CPU work (validation and the
-    /// world's construction): call it off the async threads.
-    pub fn submit(&self, scenario: Scenario) -> Result<Arc<Session>, SubmitError> {
+    /// Validates `scenario`, builds its world and admits it; `document` is the JSON text it was
+    /// parsed from, kept as submitted. CPU work (validation and the world's construction): call
+    /// it off the async threads.
+    pub fn submit(
+        &self,
+        scenario: Scenario,
+        document: Arc<str>,
+    ) -> Result<Arc<Session>, SubmitError> {
         let engine = &self.inner;
         let world = World::new(&scenario, &engine.config.limits).map_err(|e| {
             engine.metrics.rejected_invalid.fetch_add(1, Ordering::Relaxed);
@@ -321,6 +326,7 @@ impl Engine {
             Uuid::new_v4(),
             seq,
             Arc::new(scenario),
+            document,
             world,
             facts,
             engine.config.max_events_per_session,

@@ -55,8 +55,10 @@ pub struct Session {
     pub id: Uuid,
     /// Creation order.
     pub(crate) seq: u64,
-    /// The scenario as submitted.
+    /// The scenario as parsed.
     pub scenario: Arc<Scenario>,
+    /// The scenario document exactly as submitted (JSON text).
+    pub document: Arc<str>,
     /// Facts fixed at admission.
     pub facts: SessionFacts,
     /// When the session was created.
@@ -104,6 +106,7 @@ impl Session {
         id: Uuid,
         seq: u64,
         scenario: Arc<Scenario>,
+        document: Arc<str>,
         world: World,
         facts: SessionFacts,
         max_events: usize,
@@ -112,6 +115,7 @@ impl Session {
             id,
             seq,
             scenario,
+            document,
             facts,
             created: SystemTime::now(),
             cancel_requested: AtomicBool::new(false),

@@ -101,6 +101,7 @@ pub fn app(state: AppState) -> Router {
     let rest = Router::new()
         .route("/api/v1/sessions", post(routes::create_session).get(routes::list_sessions))
         .route("/api/v1/sessions/{id}", get(routes::get_session).delete(routes::delete_session))
+        .route("/api/v1/sessions/{id}/scenario", get(routes::get_session_scenario))
         .route("/api/v1/sessions/{id}/cancel", post(routes::cancel_session))
         .route("/api/v1/sessions/{id}/pause", post(routes::pause_session))
         .route("/api/v1/sessions/{id}/resume", post(routes::resume_session))

@@ -22,6 +22,7 @@ use utoipa::OpenApi;
         routes::create_session,
         routes::list_sessions,
         routes::get_session,
+        routes::get_session_scenario,
         routes::cancel_session,
         routes::pause_session,
         routes::resume_session,

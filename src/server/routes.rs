@@ -83,7 +83,9 @@ pub async fn create_session(
     let engine = state.engine.clone();
     let session = blocking(move || -> Result<Arc<Session>, ApiError> {
         let scenario = parse_body(&body)?;
-        Ok(engine.submit(scenario)?)
+        // parse_body checked the body is UTF-8.
+        let document: Arc<str> = String::from_utf8_lossy(&body).into();
+        Ok(engine.submit(scenario, document)?)
     })
     .await??;
     let info = info(&session, false);
@@ -151,6 +153,22 @@ pub async fn get_session(
 ) -> Result<Json<SessionInfo>, ApiError> {
     let session = find(&state, &id)?;
     Ok(Json(info(&session, true)))
+}
+
+/// The scenario document of a session, exactly as it was submitted.
+#[utoipa::path(get, path = "/api/v1/sessions/{id}/scenario", tag = "sessions",
+    params(("id" = String, Path, description = "Session id (UUID)")),
+    responses(
+        (status = 200, description = "The scenario document as submitted", body = ScenarioDocument),
+        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn get_session_scenario(
+    State(state): State<AppState>,
+    SessionId(id): SessionId,
+) -> Result<Response, ApiError> {
+    let session = find(&state, &id)?;
+    let document = bytes::Bytes::from(session.document.as_bytes().to_vec());
+    Ok(([(header::CONTENT_TYPE, "application/json")], document).into_response())
 }
 
 /// Cancel a session (no-op if it has ended); its streams end with `end`/`cancelled`.
