@@ -444,6 +444,13 @@ impl EulerTrig {
         self.theta
     }
 
+    /// Largest difference of the six values from `other`'s (for tests of carried trig).
+    pub fn max_difference(&self, other: &Self) -> f64 {
+        let a = [self.phi, self.theta, self.psi];
+        let b = [other.phi, other.theta, other.psi];
+        a.iter().zip(&b).map(|(x, y)| (x.0 - y.0).abs().max((x.1 - y.1).abs())).fold(0.0, f64::max)
+    }
+
     /// The trig of the angles (φ + dφ, θ + dθ, ψ + dψ), where `eta` holds them.
     ///
     /// RK4's inner stages move the angles by h/2·(rate) or h·(rate), a few hundredths of a

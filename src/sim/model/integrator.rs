@@ -16,16 +16,35 @@ pub fn rk4_step(
     act: &Actuators,
     dt_s: f64,
 ) -> VehicleState {
+    rk4_step_carrying(model, state, &EulerTrig::of(&state.eta), act, dt_s).0
+}
+
+/// [`rk4_step`] given the trig of `state`'s attitude, returning the trig of the new state's
+/// as well: a caller that steps the same vehicle again saves the three `sin_cos` calls that
+/// would otherwise start every step (~13 % of it). The new trig comes from the angle-sum
+/// formulas of [`EulerTrig::shifted`], so it equals a fresh `EulerTrig::of` to a few units in
+/// the last place; a caller that carries it for many steps refreshes it now and then (see
+/// `World::step`) so that those roundings cannot accumulate.
+#[inline]
+pub fn rk4_step_carrying(
+    model: &VehicleModel,
+    state: &VehicleState,
+    t1: &EulerTrig,
+    act: &Actuators,
+    dt_s: f64,
+) -> (VehicleState, EulerTrig) {
     let h = dt_s;
-    let t1 = EulerTrig::of(&state.eta);
-    let k1 = model.state_dot_trig(state, &t1, act);
+    let k1 = model.state_dot_trig(state, t1, act);
     let s2 = axpy(state, 0.5 * h, &k1);
     let k2 = model.state_dot_trig(&s2, &t1.shifted(&s2.eta, angle_step(0.5 * h, &k1)), act);
     let s3 = axpy(state, 0.5 * h, &k2);
     let k3 = model.state_dot_trig(&s3, &t1.shifted(&s3.eta, angle_step(0.5 * h, &k2)), act);
     let s4 = axpy(state, h, &k3);
     let k4 = model.state_dot_trig(&s4, &t1.shifted(&s4.eta, angle_step(h, &k3)), act);
-    combine(state, h, &k1, &k2, &k3, &k4)
+    let out = combine(state, h, &k1, &k2, &k3, &k4);
+    let d = [out.eta[3] - state.eta[3], out.eta[4] - state.eta[4], out.eta[5] - state.eta[5]];
+    let t_out = t1.shifted(&out.eta, d);
+    (out, t_out)
 }
 
 /// The change of (φ, θ, ψ) over `a` seconds at the rates of `k`.
@@ -97,6 +116,34 @@ mod tests {
             let expected = h.powi(5) / 120.0;
             assert!((err / expected - 1.0).abs() < 0.1, "h={h}: err {err:e} vs {expected:e}");
         }
+    }
+
+    /// The carried trig matches a fresh one to rounding, over a step and over many.
+    #[test]
+    fn carried_trig_matches_fresh_trig() {
+        use crate::sim::model::{VehicleParams, VehicleState};
+        let model = VehicleModel::new(VehicleParams::remus100()).unwrap();
+        let act = Actuators { thrust_n: 9.0, stern_rad: 0.1, rudder_rad: -0.17 };
+        let mut s = VehicleState {
+            eta: Vector6::new(0.0, 0.0, 0.0, 0.2, -0.3, 3.0),
+            nu: Vector6::new(1.5, 0.1, 0.05, 0.3, -0.2, 0.4),
+        };
+        let mut t = EulerTrig::of(&s.eta);
+        let mut fresh = s;
+        let (mut worst, mut state_gap) = (0.0f64, 0.0f64);
+        for k in 0..64 {
+            let (next, t_next) = rk4_step_carrying(&model, &s, &t, &act, 0.01);
+            fresh = rk4_step(&model, &fresh, &act, 0.01);
+            if k == 0 {
+                assert_eq!(next, fresh, "with the same trig, the same step as rk4_step");
+            }
+            worst = worst.max(t_next.max_difference(&EulerTrig::of(&next.eta)));
+            state_gap =
+                state_gap.max((next.eta - fresh.eta).amax()).max((next.nu - fresh.nu).amax());
+            (s, t) = (next, t_next);
+        }
+        assert!(state_gap < 1e-13, "carried and fresh trig runs differ by {state_gap:e}");
+        assert!(worst < 1e-14, "carried trig off by {worst:e} after 64 steps");
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //!   ṙ through constant gains (b_q, b_r evaluated at 3 m/s). Theorem 1 holds exactly on it.
 
 use super::dynamics::{Actuators, EulerTrig, VehicleModel, VehicleState, eta_dot};
-use super::integrator::{rk4_step, rk4_step_with};
+use super::integrator::{rk4_step, rk4_step_carrying, rk4_step_with};
 use nalgebra::Vector6;
 use serde::{Deserialize, Serialize};
 
@@ -128,6 +128,25 @@ impl Plant {
                 let mut eta_d = eta_dot(&state.eta, &state.nu);
                 eta_d[3] = 0.0;
                 VehicleState { eta: eta_d, nu: nu_dot }
+            }
+        }
+    }
+
+    /// [`Self::step`] given the trig of `state`'s attitude; returns the new state's trig too
+    /// (see [`rk4_step_carrying`]).
+    #[inline]
+    pub fn step_carrying(
+        &self,
+        state: &VehicleState,
+        trig: &EulerTrig,
+        act: &Actuators,
+        dt_s: f64,
+    ) -> (VehicleState, EulerTrig) {
+        match self.kind {
+            PlantKind::SixDof => rk4_step_carrying(&self.model, state, trig, act, dt_s),
+            PlantKind::DesignModel => {
+                let next = self.step(state, act, dt_s);
+                (next, EulerTrig::of(&next.eta))
             }
         }
     }

@@ -99,19 +99,21 @@ impl FormationRun {
         &self.clearances
     }
 
-    /// Computes vehicle `i`'s command at `t_s` and advances its filters past it.
+    /// Computes vehicle `i`'s command at `t_s` and advances its filters past it; `trig` is the
+    /// trig of `state`'s attitude.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn update(
         &mut self,
         i: usize,
         plant: &Plant,
         state: &VehicleState,
+        trig: &EulerTrig,
         step: u64,
         t_s: f64,
         events: &mut Vec<Event>,
     ) -> VehicleUpdate {
         let leader = self.structure.leader(i, t_s);
         let p = Vector3::new(state.eta[0], state.eta[1], state.eta[2]);
-        let trig = EulerTrig::of(&state.eta);
         let r_nb = trig.rotation();
         let push =
             |events: &mut Vec<Event>, kind| events.push(Event { step, t_s, vehicle: i, kind });
@@ -146,7 +148,7 @@ impl FormationRun {
 
         let trapped = vc.trapped;
         let cfg = self.config(&leader, trapped);
-        let eval = evaluate(&cfg, plant, state, &trig, &leader, &self.points);
+        let eval = evaluate(&cfg, plant, state, trig, &leader, &self.points);
 
         let wanted = match self.spec.derivatives {
             // Assumption 3: the vessel sets u^D = 0 for a trapped vehicle and takes it over (a new

@@ -15,7 +15,7 @@ pub use structure::{MotionSegment, Structure, VirtualStructure, spherical};
 pub use summary::{FinalState, FormationSummary, Summary, VehicleSummary};
 
 use crate::sim::control::{Control, OpenLoop};
-use crate::sim::model::{Actuators, Plant, VehicleModel, VehicleParams, VehicleState};
+use crate::sim::model::{Actuators, EulerTrig, Plant, VehicleModel, VehicleParams, VehicleState};
 use crate::sim::scenario::{Limits, Scenario, ScenarioError};
 use formation::FormationRun;
 use metrics::FormationMetrics;
@@ -146,7 +146,14 @@ pub struct World {
     frame: Frame,
     events: Vec<Event>,
     stats: Vec<VehicleStats>,
+    /// Each vehicle's attitude trig, carried from step to step (see `TRIG_REFRESH_STEPS`).
+    trig: Vec<EulerTrig>,
 }
+
+/// Steps between exact recomputations of the carried attitude trig. Between them each step
+/// updates it by angle-sum formulas (a few ulps per step), so it never strays more than
+/// ~1e-14 from `sin_cos` of the angles; the refresh costs 3 `sin_cos` per 64 steps.
+const TRIG_REFRESH_STEPS: u64 = 64;
 
 impl World {
     /// Validates `scenario` against `limits` and builds the world at t = 0, with the first
@@ -217,7 +224,9 @@ impl World {
             frame: Frame { step: 0, t_s: 0.0, vehicles },
             events: Vec::new(),
             stats: vec![VehicleStats::default(); n],
+            trig: Vec::new(),
         };
+        world.refresh_trig();
         world.update_commands();
         world.update_peaks();
         Ok(world)
@@ -275,8 +284,13 @@ impl World {
         }
         self.events.clear();
         let dt = self.dt_s;
-        for ((vf, plant), stats) in
-            self.frame.vehicles.iter_mut().zip(&self.plants).zip(&mut self.stats)
+        for (((vf, plant), stats), trig) in self
+            .frame
+            .vehicles
+            .iter_mut()
+            .zip(&self.plants)
+            .zip(&mut self.stats)
+            .zip(&mut self.trig)
         {
             if vf.saturated != [false; 3] {
                 for (acc, &sat) in stats.saturated_s.iter_mut().zip(&vf.saturated) {
@@ -285,9 +299,12 @@ impl World {
                     }
                 }
             }
-            vf.state = plant.step(&vf.state, &vf.command, dt);
+            (vf.state, *trig) = plant.step_carrying(&vf.state, trig, &vf.command, dt);
         }
         self.frame.step += 1;
+        if self.frame.step.is_multiple_of(TRIG_REFRESH_STEPS) {
+            self.refresh_trig();
+        }
         // k·dt, not a running sum, so that times do not drift.
         self.frame.t_s = self.frame.step as f64 * dt;
         self.check_divergence()?;
@@ -305,6 +322,12 @@ impl World {
             self.metrics.as_ref(),
             self.dt_s,
         )
+    }
+
+    /// Recomputes every vehicle's attitude trig from its angles.
+    fn refresh_trig(&mut self) {
+        self.trig.clear();
+        self.trig.extend(self.frame.vehicles.iter().map(|vf| EulerTrig::of(&vf.state.eta)));
     }
 
     fn check_divergence(&self) -> Result<(), SimError> {
@@ -371,10 +394,11 @@ impl World {
             }
             Controller::Formation(run) => {
                 let metrics = self.metrics.as_mut().expect("formation runs keep metrics");
-                for (vehicle, (vf, plant)) in
-                    self.frame.vehicles.iter_mut().zip(&self.plants).enumerate()
+                for (vehicle, ((vf, plant), trig)) in
+                    self.frame.vehicles.iter_mut().zip(&self.plants).zip(&self.trig).enumerate()
                 {
-                    let update = run.update(vehicle, plant, &vf.state, step, t_s, &mut self.events);
+                    let update =
+                        run.update(vehicle, plant, &vf.state, trig, step, t_s, &mut self.events);
                     apply_command(
                         vf,
                         &plant.model,
