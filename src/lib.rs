@@ -1,7 +1,8 @@
 //! Shoal: formation-control simulation of underactuated torpedo AUVs.
 //!
 //! [`sim`] is the pure numerical core; [`trajectory`] turns its frames into CSV and JSON.
-//! [`engine`] runs sessions on a worker pool, [`server`] serves them over HTTP and WebSocket,
+//! [`engine`] runs sessions on a worker pool, [`store`] keeps them on disk (SQLite), [`server`]
+//! serves them over HTTP and WebSocket,
 //! and [`wire`] holds every message type the service sends or receives.
 //! See ARCHITECTURE.md for the map.
 
@@ -13,5 +14,6 @@ pub mod engine;
 pub mod run;
 pub mod server;
 pub mod sim;
+pub mod store;
 pub mod trajectory;
 pub mod wire;

@@ -52,9 +52,19 @@ enum Command {
         /// Address to listen on.
         #[arg(long, default_value = "127.0.0.1:8080")]
         bind: std::net::SocketAddr,
-        /// Directory for persistent data (not used yet: sessions are kept in memory).
-        #[arg(long)]
-        data_dir: Option<PathBuf>,
+        /// Directory of the session store (SQLite, `DIR/shoal.db`): sessions survive restarts.
+        #[arg(long, default_value = "data")]
+        data_dir: PathBuf,
+        /// Keep sessions in memory only (nothing written; all lost at exit).
+        #[arg(long, conflicts_with = "data_dir")]
+        ephemeral: bool,
+        /// Ended runs kept in the store; the oldest are deleted beyond it.
+        #[arg(long, default_value_t = shoal::engine::EngineConfig::default().retain_runs)]
+        retain_runs: u64,
+        /// Bytes of stored trajectories kept (e.g. 10737418240 = 10 GiB); the oldest ended
+        /// runs are deleted beyond it.
+        #[arg(long, default_value_t = shoal::engine::EngineConfig::default().retain_bytes)]
+        retain_bytes: u64,
         /// Worker threads that step simulations (default: the number of cores).
         #[arg(long)]
         workers: Option<usize>,
@@ -125,20 +135,35 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             println!("{}", named_preset(&name)?.to_json_pretty());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Serve { bind, data_dir, workers, max_running, max_queued } => {
-            serve(bind, data_dir.as_deref(), workers, max_running, max_queued)
+        Command::Serve {
+            bind,
+            data_dir,
+            ephemeral,
+            retain_runs,
+            retain_bytes,
+            workers,
+            max_running,
+            max_queued,
+        } => {
+            let mut config = shoal::server::ServerConfig {
+                bind,
+                data_dir: (!ephemeral).then_some(data_dir),
+                ..Default::default()
+            };
+            config.engine.retain_runs = retain_runs;
+            config.engine.retain_bytes = retain_bytes;
+            serve(config, workers, max_running, max_queued)
         }
     }
 }
 
 fn serve(
-    bind: std::net::SocketAddr,
-    data_dir: Option<&Path>,
+    mut config: shoal::server::ServerConfig,
     workers: Option<usize>,
     max_running: usize,
     max_queued: usize,
 ) -> Result<ExitCode> {
-    use shoal::server::{ServerConfig, serve_blocking};
+    use shoal::server::serve_blocking;
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -146,10 +171,7 @@ fn serve(
         )
         .with_writer(std::io::stderr)
         .init();
-    if let Some(dir) = data_dir {
-        tracing::warn!("--data-dir {} ignored: sessions are kept in memory for now", dir.display());
-    }
-    let mut config = ServerConfig { bind, ..ServerConfig::default() };
+    let bind = config.bind;
     if let Some(n) = workers {
         if n == 0 {
             bail!("--workers must be at least 1");

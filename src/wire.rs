@@ -566,6 +566,8 @@ pub struct SessionLinks {
     pub cancel: String,
     /// The scenario document as submitted.
     pub scenario: String,
+    /// Run it again (`POST`, once ended).
+    pub rerun: String,
 }
 
 /// A session as the REST API shows it.
@@ -643,6 +645,7 @@ impl SessionInfo {
                 trajectory: format!("{base}/trajectory"),
                 cancel: format!("{base}/cancel"),
                 scenario: format!("{base}/scenario"),
+                rerun: format!("{base}/rerun"),
                 self_: base,
             },
         }

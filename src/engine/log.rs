@@ -151,6 +151,44 @@ impl FrameLog {
             .collect()
     }
 
+    /// The events kept so far, in order.
+    pub fn events(&self) -> Vec<Arc<Event>> {
+        let inner = super::read(&self.inner);
+        inner
+            .entries
+            .iter()
+            .filter_map(|e| match e {
+                Entry::Event(ev) => Some(ev.clone()),
+                Entry::Frame { .. } => None,
+            })
+            .collect()
+    }
+
+    /// An ended log rebuilt from its stored frames and events, in the order the worker
+    /// appended them: each frame, then the events of its step; events of steps without a
+    /// recorded frame between.
+    pub(crate) fn ended(
+        frames: Vec<Frame>,
+        events: Vec<Event>,
+        events_dropped: u64,
+        end: EndInfo,
+    ) -> Self {
+        let log = Self::new(usize::MAX);
+        let mut batch = Vec::with_capacity(frames.len() + events.len());
+        let mut events = events.into_iter().peekable();
+        for frame in frames {
+            while let Some(e) = events.next_if(|e| e.step < frame.step) {
+                batch.push(Pending::Event(e));
+            }
+            batch.push(Pending::Frame(frame));
+        }
+        batch.extend(events.map(Pending::Event));
+        log.append(batch);
+        super::write(&log.inner).events_dropped = events_dropped;
+        log.finish(end);
+        log
+    }
+
     /// Recorded frames so far.
     pub fn n_frames(&self) -> u64 {
         super::read(&self.inner).frame_pos.len() as u64

@@ -10,6 +10,7 @@
 //! ahead of its pace, in the timer until its next frame is due. Stepping is wrapped in
 //! `catch_unwind`: a panicking simulation fails its session only.
 
+mod durable;
 mod log;
 mod pool;
 mod session;
@@ -20,6 +21,7 @@ pub use session::{Session, SessionFacts, SessionView};
 
 use crate::sim::scenario::{Limits, Scenario, ScenarioError};
 use crate::sim::world::{Frame, VehicleFrame, World};
+use crate::store::{NewSession, RunStore, StoreError};
 use log::Pending;
 use pool::Scheduler;
 use serde::{Deserialize, Serialize};
@@ -43,16 +45,24 @@ pub enum SessionStatus {
     Cancelled,
     /// Diverged, or the simulation failed.
     Failed,
+    /// The server stopped while it ran; `POST .../rerun` runs it again from the start.
+    Interrupted,
 }
 
 impl SessionStatus {
     /// Every status, in life order.
-    pub const ALL: [SessionStatus; 5] =
-        [Self::Queued, Self::Running, Self::Completed, Self::Cancelled, Self::Failed];
+    pub const ALL: [SessionStatus; 6] = [
+        Self::Queued,
+        Self::Running,
+        Self::Completed,
+        Self::Cancelled,
+        Self::Failed,
+        Self::Interrupted,
+    ];
 
     /// Whether the session has ended.
     pub fn is_final(self) -> bool {
-        matches!(self, Self::Completed | Self::Cancelled | Self::Failed)
+        matches!(self, Self::Completed | Self::Cancelled | Self::Failed | Self::Interrupted)
     }
 
     /// The lowercase name used on the wire.
@@ -63,6 +73,7 @@ impl SessionStatus {
             Self::Completed => "completed",
             Self::Cancelled => "cancelled",
             Self::Failed => "failed",
+            Self::Interrupted => "interrupted",
         }
     }
 
@@ -97,6 +108,12 @@ pub struct EngineConfig {
     pub max_events_per_session: usize,
     /// Caps on documents (steps, vehicles).
     pub limits: Limits,
+    /// With a durable store: most ended runs kept (oldest deleted first). Default 10 000.
+    pub retain_runs: u64,
+    /// With a durable store: most bytes of stored trajectories kept. Default 10 GiB.
+    pub retain_bytes: u64,
+    /// With a durable store: how often a running session's step is written. Default 1 s.
+    pub progress_every: std::time::Duration,
 }
 
 impl Default for EngineConfig {
@@ -111,6 +128,9 @@ impl Default for EngineConfig {
             max_sessions: 20_000,
             max_events_per_session: 10_000,
             limits: Limits::default(),
+            retain_runs: 10_000,
+            retain_bytes: 10 << 30,
+            progress_every: std::time::Duration::from_secs(1),
         }
     }
 }
@@ -138,6 +158,9 @@ pub enum SubmitError {
     /// The engine is shutting down.
     #[error("the server is shutting down")]
     ShuttingDown,
+    /// The durable store refused the write.
+    #[error("the session could not be stored: {0}")]
+    Storage(String),
 }
 
 /// Why a control request on a session did nothing.
@@ -149,6 +172,34 @@ pub enum ControlError {
     /// The session has already ended.
     #[error("the session has already ended")]
     Ended,
+    /// The session has not ended (a re-run needs an ended session).
+    #[error("the session has not ended")]
+    NotEnded,
+    /// The durable store failed (logged).
+    #[error("the session store failed")]
+    Storage,
+}
+
+/// How a session comes to be admitted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Admission {
+    /// Submitted now: written to the store as new.
+    New,
+    /// Held by the store as queued (start-up): nothing to write.
+    Stored,
+    /// An ended session run again: the store re-queues it.
+    Rerun,
+}
+
+/// Why a re-run was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum RerunError {
+    /// No such session, or it has not ended.
+    #[error(transparent)]
+    Control(ControlError),
+    /// Admission refused it (queue full, memory, shutting down, storage).
+    #[error(transparent)]
+    Submit(SubmitError),
 }
 
 /// Counters the engine keeps for `/metrics`.
@@ -174,7 +225,7 @@ pub struct EngineMetrics {
 #[derive(Debug, Clone, Default)]
 pub struct EngineStats {
     /// Sessions in the registry, by status (in `SessionStatus::ALL` order).
-    pub by_status: [usize; 5],
+    pub by_status: [usize; 6],
     /// Sessions waiting for a slot.
     pub queue_depth: usize,
     /// Sessions ready to step, waiting for a worker.
@@ -190,6 +241,8 @@ pub struct EngineStats {
 pub(crate) struct EngineInner {
     pub config: EngineConfig,
     store: Box<dyn SessionStore>,
+    /// Where sessions outlive the process; `None`: in memory only.
+    pub durable: Option<Arc<dyn RunStore>>,
     pub scheduler: Scheduler,
     pub metrics: EngineMetrics,
     /// Bytes reserved by sessions in the store; the lock also serializes admission.
@@ -198,6 +251,25 @@ pub(crate) struct EngineInner {
     /// Set by `begin_shutdown`: no more admissions.
     closing: AtomicBool,
     threads: Mutex<Vec<JoinHandle<()>>>,
+}
+
+impl EngineInner {
+    /// Deletes the oldest ended runs beyond the store's retention caps (registry included).
+    pub(crate) fn enforce_retention(&self) {
+        let engine = self;
+        let Some(store) = &engine.durable else { return };
+        match store.enforce_retention(engine.config.retain_runs, engine.config.retain_bytes) {
+            Ok(ids) => {
+                let mut reserved = lock(&engine.admission);
+                for id in ids {
+                    if let Some(s) = engine.store.remove(&id) {
+                        *reserved = reserved.saturating_sub(s.reserved.swap(0, Ordering::Relaxed));
+                    }
+                }
+            }
+            Err(e) => tracing::error!("retention: {e}"),
+        }
+    }
 }
 
 /// The engine: cheap to clone, shared by every request handler.
@@ -224,13 +296,70 @@ pub fn estimate_log_bytes(n_steps: u64, record_every_steps: u64, n_vehicles: usi
 }
 
 impl Engine {
-    /// Starts the worker pool and the timer thread.
+    /// Starts the worker pool and the timer thread, keeping sessions in memory only.
     pub fn start(config: EngineConfig) -> Self {
+        Self::start_with(config, None)
+    }
+
+    /// Starts the engine over a durable store: sessions the store holds come back (ended
+    /// ones as they ended, queued ones queued again, running ones `interrupted`), and every
+    /// session from now on is written through it.
+    pub fn open(config: EngineConfig, durable: Arc<dyn RunStore>) -> Result<Self, StoreError> {
+        let stored = durable.recover()?;
+        let engine = Self::start_with(config, Some(durable.clone()));
+        let next_seq = stored.iter().map(|s| s.seq + 1).max().unwrap_or(0);
+        engine.inner.next_seq.store(next_seq, Ordering::Relaxed);
+        let (mut ended, mut requeued, mut invalid) = (0usize, 0usize, 0usize);
+        for s in stored {
+            match durable::recover_one(s, &engine) {
+                durable::Recovered::Ended(session) => {
+                    ended += 1;
+                    engine.inner.store.insert(session);
+                }
+                durable::Recovered::Queued(s, scenario) => {
+                    match engine.admit_stored(
+                        s.id,
+                        s.seq,
+                        s.created_unix_s,
+                        scenario,
+                        s.document,
+                        s.owner,
+                    ) {
+                        Ok(_) => requeued += 1,
+                        Err(e) => tracing::error!(session = %s.id, "could not re-queue: {e}"),
+                    }
+                }
+                durable::Recovered::Invalid(s, reason) => {
+                    invalid += 1;
+                    tracing::warn!(session = %s.id, "{reason}");
+                    let end = crate::store::RunEnd {
+                        status: SessionStatus::Failed,
+                        reason: Some(&reason),
+                        step: s.step,
+                        started_unix_s: s.started_unix_s,
+                        finished_unix_s: durable::unix_s(std::time::SystemTime::now()),
+                        wall_s: s.wall_s,
+                        summary_json: None,
+                        events_json: "[]".into(),
+                        events_dropped: 0,
+                        n_frames: 0,
+                        trajectory: crate::store::codec::encode(&[] as &[crate::sim::world::Frame]),
+                    };
+                    durable.finish(&s.id, &end)?;
+                }
+            }
+        }
+        tracing::info!(ended, requeued, invalid, "sessions recovered from the store");
+        Ok(engine)
+    }
+
+    fn start_with(config: EngineConfig, durable: Option<Arc<dyn RunStore>>) -> Self {
         let workers = config.workers.max(1);
         let inner = Arc::new(EngineInner {
             scheduler: Scheduler::new(config.max_running.max(1)),
             config,
             store: Box::new(MemoryStore::default()),
+            durable,
             metrics: EngineMetrics::default(),
             admission: Mutex::new(0),
             next_seq: AtomicU64::new(0),
@@ -268,12 +397,45 @@ impl Engine {
     }
 
     /// Validates `scenario`, builds its world and admits it; `document` is the JSON text it was
-    /// parsed from, kept as submitted. CPU work (validation and the world's construction): call
-    /// it off the async threads.
+    /// parsed from, kept as submitted, and `owner` the user submitting it. With a durable
+    /// store the session is committed before this returns. CPU work (validation and the
+    /// world's construction) and a database write: call it off the async threads.
     pub fn submit(
         &self,
         scenario: Scenario,
         document: Arc<str>,
+        owner: Option<String>,
+    ) -> Result<Arc<Session>, SubmitError> {
+        let seq = self.inner.next_seq.fetch_add(1, Ordering::Relaxed);
+        let created = std::time::SystemTime::now();
+        self.admit(Uuid::new_v4(), seq, created, scenario, document, owner, Admission::New)
+    }
+
+    /// Admits a session the store already holds as queued (at start-up).
+    fn admit_stored(
+        &self,
+        id: Uuid,
+        seq: u64,
+        created_unix_s: f64,
+        scenario: Scenario,
+        document: String,
+        owner: Option<String>,
+    ) -> Result<Arc<Session>, SubmitError> {
+        let created =
+            std::time::UNIX_EPOCH + std::time::Duration::from_secs_f64(created_unix_s.max(0.0));
+        self.admit(id, seq, created, scenario, document.into(), owner, Admission::Stored)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn admit(
+        &self,
+        id: Uuid,
+        seq: u64,
+        created: std::time::SystemTime,
+        scenario: Scenario,
+        document: Arc<str>,
+        owner: Option<String>,
+        admission: Admission,
     ) -> Result<Arc<Session>, SubmitError> {
         let engine = &self.inner;
         let world = World::new(&scenario, &engine.config.limits).map_err(|e| {
@@ -305,7 +467,8 @@ impl Engine {
             if sched.shutdown || engine.closing.load(Ordering::Relaxed) {
                 return Err(SubmitError::ShuttingDown);
             }
-            if sched.waiting.len() >= engine.config.max_queued {
+            // What the store already holds is admitted whatever the queue's length.
+            if admission != Admission::Stored && sched.waiting.len() >= engine.config.max_queued {
                 engine.metrics.rejected_queue_full.fetch_add(1, Ordering::Relaxed);
                 return Err(SubmitError::QueueFull {
                     queued: sched.waiting.len(),
@@ -315,28 +478,104 @@ impl Engine {
         }
         self.evict_for(&mut reserved, reserved_bytes);
         if *reserved + reserved_bytes > engine.config.memory_budget_bytes
-            || engine.store.len() >= engine.config.max_sessions
+            || (engine.durable.is_none() && engine.store.len() >= engine.config.max_sessions)
         {
             engine.metrics.rejected_memory.fetch_add(1, Ordering::Relaxed);
             return Err(SubmitError::MemoryFull { retry_after_s: 10 });
         }
-        *reserved += reserved_bytes;
-        let seq = engine.next_seq.fetch_add(1, Ordering::Relaxed);
         let session = Arc::new(Session::new(
-            Uuid::new_v4(),
+            id,
             seq,
+            created,
             Arc::new(scenario),
             document,
+            owner,
             world,
             facts,
             engine.config.max_events_per_session,
         ));
-        session.log.append(first);
-        engine.store.insert(session.clone());
+        if let Some(store) = &engine.durable {
+            let written = match admission {
+                Admission::New => store.insert(&NewSession {
+                    id,
+                    seq,
+                    owner: session.owner.as_deref(),
+                    created_unix_s: durable::unix_s(created),
+                    document: &session.document,
+                }),
+                Admission::Rerun => store.requeue(&id),
+                Admission::Stored => Ok(()),
+            };
+            written.map_err(|e| {
+                tracing::error!(session = %id, "could not store the session: {e}");
+                SubmitError::Storage(e.to_string())
+            })?;
+        }
+        *reserved += reserved_bytes;
+        if let Some(log) = session.log() {
+            log.append(first);
+        }
+        if let Some(old) = engine.store.insert(session.clone()) {
+            // A re-run replaces its ended predecessor.
+            *reserved = reserved.saturating_sub(old.reserved.swap(0, Ordering::Relaxed));
+        }
         engine.metrics.sessions_created.fetch_add(1, Ordering::Relaxed);
         let mut sched = engine.scheduler.lock();
         engine.scheduler.admit(&mut sched, session.clone());
         Ok(session)
+    }
+
+    /// Runs an ended session again from the start, under the same id (determinism makes the
+    /// result that of an uninterrupted run). Its old log is dropped; streams opened from now
+    /// on see the new run.
+    pub fn rerun(&self, id: &Uuid) -> Result<Arc<Session>, RerunError> {
+        let old = self.get(id).ok_or(RerunError::Control(ControlError::NotFound))?;
+        if !old.status().is_final() {
+            return Err(RerunError::Control(ControlError::NotEnded));
+        }
+        let scenario = (*old.scenario).clone();
+        self.admit(
+            old.id,
+            old.seq,
+            old.created,
+            scenario,
+            old.document.clone(),
+            old.owner.clone(),
+            Admission::Rerun,
+        )
+        .map_err(RerunError::Submit)
+    }
+
+    /// The frame log of a session, read back from the durable store if it is not in memory
+    /// (an ended session restored at start-up, or unloaded to free memory). Blocking I/O.
+    pub fn log_of(&self, session: &Session) -> Result<Arc<FrameLog>, StoreError> {
+        if let Some(log) = session.log() {
+            return Ok(log);
+        }
+        let Some(store) = &self.inner.durable else {
+            return Err(StoreError::Corrupt("a session without its log".into()));
+        };
+        let (status, reason, summary) = {
+            let inner = session.lock();
+            (inner.status, inner.reason.clone(), inner.summary.clone())
+        };
+        let log = Arc::new(durable::load_log(store.as_ref(), session, status, reason, summary)?);
+        let mut slot = write(&session.log);
+        if let Some(loaded) = slot.as_ref() {
+            return Ok(loaded.clone()); // another reader loaded it first
+        }
+        *slot = Some(log.clone());
+        drop(slot);
+        let bytes = estimate_log_bytes(
+            session.facts.n_steps,
+            session.facts.record_every_steps,
+            session.facts.n_vehicles,
+        );
+        let mut reserved = lock(&self.inner.admission);
+        self.evict_for(&mut reserved, bytes);
+        session.reserved.store(bytes, Ordering::Relaxed);
+        *reserved += bytes;
+        Ok(log)
     }
 
     /// Checks a scenario as `submit` would (validation and the frame log's size), without
@@ -375,13 +614,15 @@ impl Engine {
         Ok(bytes)
     }
 
-    /// Evicts finished sessions, oldest first, until `needed` more bytes fit the budget and
-    /// the registry has room for one more.
+    /// Frees memory of ended sessions, oldest first, until `needed` more bytes fit the budget
+    /// and the registry has room for one more. In memory only, an ended session is dropped;
+    /// with a durable store only its log is (it loads again when a client opens it).
     fn evict_for(&self, reserved: &mut usize, needed: usize) {
         let engine = &self.inner;
+        let durable = engine.durable.is_some();
         let fits = |reserved: usize| {
             reserved + needed <= engine.config.memory_budget_bytes
-                && engine.store.len() < engine.config.max_sessions
+                && (durable || engine.store.len() < engine.config.max_sessions)
         };
         if fits(*reserved) {
             return;
@@ -390,8 +631,14 @@ impl Engine {
             if fits(*reserved) {
                 break;
             }
-            if s.status().is_final() && engine.store.remove(&s.id).is_some() {
-                *reserved = reserved.saturating_sub(s.facts.reserved_bytes);
+            if !s.status().is_final() {
+                continue;
+            }
+            if durable {
+                *write(&s.log) = None;
+                *reserved = reserved.saturating_sub(s.reserved.swap(0, Ordering::Relaxed));
+            } else if engine.store.remove(&s.id).is_some() {
+                *reserved = reserved.saturating_sub(s.reserved.swap(0, Ordering::Relaxed));
             }
         }
     }
@@ -414,6 +661,11 @@ impl Engine {
     }
 
     fn cancel_session(&self, session: &Arc<Session>, reason: &str) {
+        self.stop_session(session, SessionStatus::Cancelled, reason);
+    }
+
+    /// Ends a live session with `status` (`cancelled`, or `interrupted` at shutdown).
+    fn stop_session(&self, session: &Arc<Session>, status: SessionStatus, reason: &str) {
         let scheduler = &self.inner.scheduler;
         session.cancel_requested.store(true, Ordering::Relaxed);
         let mut inner = session.lock();
@@ -421,8 +673,9 @@ impl Engine {
             return;
         }
         if inner.on_worker {
-            // The worker sees the flag at its next check and ends the session with this reason.
+            // The worker sees the flag at its next check and ends the session so.
             inner.reason = Some(reason.to_string());
+            inner.cancel_status = status;
             return;
         }
         let summary = inner.world.as_ref().map(World::summary);
@@ -430,9 +683,10 @@ impl Engine {
         let was_parked = std::mem::take(&mut inner.parked);
         session.finish_locked(
             &mut inner,
-            SessionStatus::Cancelled,
+            status,
             Some(reason.to_string()),
             summary,
+            self.inner.durable.as_deref(),
         );
         drop(inner);
         if was_queued {
@@ -480,9 +734,15 @@ impl Engine {
     pub fn delete(&self, id: &Uuid) -> Result<(), ControlError> {
         let session = self.get(id).ok_or(ControlError::NotFound)?;
         self.cancel_session(&session, "deleted");
+        if let Some(store) = &self.inner.durable {
+            store.delete(id).map_err(|e| {
+                tracing::error!(session = %id, "could not delete the stored session: {e}");
+                ControlError::Storage
+            })?;
+        }
         let mut reserved = lock(&self.inner.admission);
-        if self.inner.store.remove(id).is_some() {
-            *reserved = reserved.saturating_sub(session.facts.reserved_bytes);
+        if let Some(s) = self.inner.store.remove(id) {
+            *reserved = reserved.saturating_sub(s.reserved.swap(0, Ordering::Relaxed));
         }
         Ok(())
     }
@@ -518,7 +778,13 @@ impl Engine {
     pub fn begin_shutdown(&self) {
         self.inner.closing.store(true, Ordering::Relaxed);
         for s in self.list() {
-            self.cancel_session(&s, "server shutting down");
+            if self.inner.durable.is_some() {
+                // Stored: running sessions become `interrupted` (re-runnable), queued ones
+                // stay queued in the store and run at the next start.
+                self.stop_session(&s, SessionStatus::Interrupted, "server shutting down");
+            } else {
+                self.cancel_session(&s, "server shutting down");
+            }
         }
     }
 

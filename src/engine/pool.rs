@@ -271,6 +271,7 @@ pub(crate) fn worker_loop(engine: &EngineInner) {
 
 fn step_session(engine: &EngineInner, session: Arc<Session>) {
     let scheduler = &engine.scheduler;
+    let durable = engine.durable.as_deref();
     let facts = &session.facts;
     let mut inner = session.lock();
     if inner.status.is_final() {
@@ -280,12 +281,11 @@ fn step_session(engine: &EngineInner, session: Arc<Session>) {
     }
     if session.cancel_requested.load(Ordering::Relaxed) {
         let summary = inner.world.as_ref().map(World::summary);
-        session.finish_locked(
-            &mut inner,
-            SessionStatus::Cancelled,
-            Some("cancelled by a client".into()),
-            summary,
+        let (status, reason) = (
+            inner.cancel_status,
+            inner.reason.take().unwrap_or_else(|| "cancelled by a client".into()),
         );
+        session.finish_locked(&mut inner, status, Some(reason), summary, durable);
         drop(inner);
         scheduler.release_slot(&session);
         return;
@@ -301,6 +301,7 @@ fn step_session(engine: &EngineInner, session: Arc<Session>) {
             SessionStatus::Failed,
             Some("internal error: session lost its world".into()),
             None,
+            durable,
         );
         drop(inner);
         scheduler.release_slot(&session);
@@ -308,8 +309,15 @@ fn step_session(engine: &EngineInner, session: Arc<Session>) {
     };
     let now = Instant::now();
     if inner.started.is_none() {
-        inner.started = Some((std::time::SystemTime::now(), now));
+        let started = std::time::SystemTime::now();
+        inner.started = Some((started, now));
         inner.status = SessionStatus::Running;
+        if let Some(store) = durable {
+            if let Err(e) = store.mark_running(&session.id, super::durable::unix_s(started)) {
+                tracing::error!(session = %session.id, "could not store the start: {e}");
+            }
+            inner.progress_written = Some(now);
+        }
     }
     let step = world.frame().step;
     let dt = facts.dt_s;
@@ -346,7 +354,9 @@ fn step_session(engine: &EngineInner, session: Arc<Session>) {
     engine.metrics.vehicle_steps.fetch_add(stepped * facts.n_vehicles as u64, Ordering::Relaxed);
     let n_frames = batch.iter().filter(|p| matches!(p, Pending::Frame(_))).count();
     engine.metrics.frames_recorded.fetch_add(n_frames as u64, Ordering::Relaxed);
-    session.log.append(batch);
+    if let Some(log) = session.log() {
+        log.append(batch);
+    }
     session.progress_step.store(world.frame().step, Ordering::Relaxed);
 
     let mut inner = session.lock();
@@ -378,15 +388,24 @@ fn step_session(engine: &EngineInner, session: Arc<Session>) {
         Ok(ChunkEnd::Continue) => None,
     };
     if let Some((status, reason, summary)) = end {
-        // A cancel may carry its own reason (deletion, shutdown).
-        let reason = match (status, inner.reason.take()) {
-            (SessionStatus::Cancelled, Some(r)) => Some(r),
-            _ => reason,
+        // A cancel may carry its own status and reason (deletion, shutdown).
+        let (status, reason) = match (status, inner.reason.take()) {
+            (SessionStatus::Cancelled, Some(r)) => (inner.cancel_status, Some(r)),
+            _ => (status, reason),
         };
-        session.finish_locked(&mut inner, status, reason, summary);
+        session.finish_locked(&mut inner, status, reason, summary, durable);
         drop(inner);
         scheduler.release_slot(&session);
+        engine.enforce_retention();
         return;
+    }
+    if let Some(store) = durable
+        && inner.progress_written.is_none_or(|t| t.elapsed() >= engine.config.progress_every)
+    {
+        inner.progress_written = Some(Instant::now());
+        if let Err(e) = store.record_progress(&session.id, world.frame().step) {
+            tracing::warn!(session = %session.id, "could not store the progress: {e}");
+        }
     }
     let step = world.frame().step;
     inner.world = Some(world);

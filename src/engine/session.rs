@@ -4,9 +4,10 @@ use super::SessionStatus;
 use super::log::{EndInfo, FrameLog};
 use crate::sim::scenario::Scenario;
 use crate::sim::world::{Summary, World};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
-use std::time::{Instant, SystemTime};
+use crate::store::RunStore;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, RwLock};
+use std::time::{Duration, Instant, SystemTime};
 use uuid::Uuid;
 
 /// Facts about a session fixed at admission.
@@ -45,7 +46,11 @@ pub(crate) struct Inner {
     /// Instant that simulated t = 0 corresponds to, for paced sessions.
     pub pace_anchor: Option<Instant>,
     pub reason: Option<String>,
+    /// The status a cancel ends the session with (`cancelled`; `interrupted` at shutdown).
+    pub cancel_status: SessionStatus,
     pub summary: Option<Summary>,
+    /// When the step reached was last written to the durable store.
+    pub progress_written: Option<Instant>,
 }
 
 /// A session of the registry.
@@ -59,6 +64,8 @@ pub struct Session {
     pub scenario: Arc<Scenario>,
     /// The scenario document exactly as submitted (JSON text).
     pub document: Arc<str>,
+    /// The user who submitted it (`None` without authentication).
+    pub owner: Option<String>,
     /// Facts fixed at admission.
     pub facts: SessionFacts,
     /// When the session was created.
@@ -68,8 +75,13 @@ pub struct Session {
     /// Whether the session occupies a running slot of the scheduler.
     pub(crate) holds_slot: AtomicBool,
     pub(crate) inner: Mutex<Inner>,
-    /// The frame log every client reads.
-    pub log: FrameLog,
+    /// The frame log every client reads; `None` for an ended session whose log is only in the
+    /// durable store (restored at start-up, or unloaded to free memory): see `Engine::log_of`.
+    pub(crate) log: RwLock<Option<Arc<FrameLog>>>,
+    /// Frames recorded, for a session whose log is not loaded.
+    pub(crate) stored_frames: u64,
+    /// Memory counted against the engine's budget for this session's log [bytes].
+    pub(crate) reserved: AtomicUsize,
 }
 
 /// A consistent snapshot of a session for the REST API.
@@ -102,22 +114,27 @@ pub struct SessionView {
 }
 
 impl Session {
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn new(
         id: Uuid,
         seq: u64,
+        created: SystemTime,
         scenario: Arc<Scenario>,
         document: Arc<str>,
+        owner: Option<String>,
         world: World,
         facts: SessionFacts,
         max_events: usize,
     ) -> Self {
+        let reserved = facts.reserved_bytes;
         Self {
             id,
             seq,
             scenario,
             document,
+            owner,
             facts,
-            created: SystemTime::now(),
+            created,
             cancel_requested: AtomicBool::new(false),
             progress_step: AtomicU64::new(0),
             holds_slot: AtomicBool::new(false),
@@ -131,10 +148,73 @@ impl Session {
                 finished: None,
                 pace_anchor: None,
                 reason: None,
+                cancel_status: SessionStatus::Cancelled,
                 summary: None,
+                progress_written: None,
             }),
-            log: FrameLog::new(max_events),
+            log: RwLock::new(Some(Arc::new(FrameLog::new(max_events)))),
+            stored_frames: 0,
+            reserved: AtomicUsize::new(reserved),
         }
+    }
+
+    /// An ended session read back from the durable store; its log loads on first use.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn ended(
+        id: Uuid,
+        seq: u64,
+        times: [Option<SystemTime>; 3],
+        wall_s: Option<f64>,
+        scenario: Arc<Scenario>,
+        document: Arc<str>,
+        owner: Option<String>,
+        facts: SessionFacts,
+        status: SessionStatus,
+        reason: Option<String>,
+        summary: Option<Summary>,
+        step: u64,
+        stored_frames: u64,
+    ) -> Self {
+        let [created, started, finished] = times;
+        let finished = finished.unwrap_or(SystemTime::UNIX_EPOCH);
+        // Instants for the wall time: only differences matter.
+        let end_instant = Instant::now();
+        let start_instant =
+            end_instant.checked_sub(Duration::from_secs_f64(wall_s.unwrap_or(0.0).max(0.0)));
+        Self {
+            id,
+            seq,
+            scenario,
+            document,
+            owner,
+            facts,
+            created: created.unwrap_or(SystemTime::UNIX_EPOCH),
+            cancel_requested: AtomicBool::new(false),
+            progress_step: AtomicU64::new(step),
+            holds_slot: AtomicBool::new(false),
+            inner: Mutex::new(Inner {
+                status,
+                world: None,
+                on_worker: false,
+                paused: false,
+                parked: false,
+                started: started.zip(start_instant.or(Some(end_instant))),
+                finished: Some((finished, end_instant)),
+                pace_anchor: None,
+                reason,
+                cancel_status: SessionStatus::Cancelled,
+                summary,
+                progress_written: None,
+            }),
+            log: RwLock::new(None),
+            stored_frames,
+            reserved: AtomicUsize::new(0),
+        }
+    }
+
+    /// The frame log, if it is in memory (always, while the session is live).
+    pub fn log(&self) -> Option<Arc<FrameLog>> {
+        super::read(&self.log).clone()
     }
 
     pub(crate) fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
@@ -159,7 +239,7 @@ impl Session {
             paused: inner.paused,
             facts: self.facts.clone(),
             step: self.progress_step.load(Ordering::Relaxed),
-            frames_recorded: self.log.n_frames(),
+            frames_recorded: self.log().map_or(self.stored_frames, |l| l.n_frames()),
             created: self.created,
             started: inner.started.map(|(s, _)| s),
             finished: inner.finished.map(|(s, _)| s),
@@ -169,21 +249,21 @@ impl Session {
         }
     }
 
-    /// Records the end under the held lock and closes the log. Returns whether this call ended
-    /// the session (false if it had already ended).
+    /// Records the end under the held lock, makes it durable (with `durable`), and closes the
+    /// log: a client reads `end` only after the run is committed. Returns whether this call
+    /// ended the session (false if it had already ended).
     pub(crate) fn finish_locked(
         &self,
         inner: &mut Inner,
         status: SessionStatus,
         reason: Option<String>,
         summary: Option<Summary>,
+        durable: Option<&dyn RunStore>,
     ) -> bool {
         if inner.status.is_final() {
             return false;
         }
-        inner.status = status;
-        inner.reason = reason.clone();
-        inner.summary = summary.clone();
+        let was_queued = inner.status == SessionStatus::Queued;
         inner.world = None;
         let now = (SystemTime::now(), Instant::now());
         inner.finished = Some(now);
@@ -193,7 +273,34 @@ impl Session {
         if let Some(s) = &summary {
             self.progress_step.store(s.steps, Ordering::Relaxed);
         }
-        self.log.finish(EndInfo { status, reason, summary });
+        let Some(log) = self.log() else {
+            // Cannot happen: a live session's log is never unloaded.
+            inner.status = status;
+            return true;
+        };
+        let (mut status, mut reason) = (status, reason);
+        // A queued session stopped by a shutdown stays `queued` in the store: it runs at the
+        // next start.
+        let keep_queued = status == SessionStatus::Interrupted && was_queued;
+        if let Some(store) = durable.filter(|_| !keep_queued) {
+            let end = super::durable::RunRecord {
+                session: self,
+                log: &log,
+                inner,
+                status,
+                reason: reason.as_deref(),
+                summary: summary.as_ref(),
+            };
+            if let Err(e) = end.write(store) {
+                tracing::error!(session = %self.id, "could not store the run: {e}");
+                status = SessionStatus::Failed;
+                reason = Some(format!("internal error: the run could not be stored: {e}"));
+            }
+        }
+        inner.status = status;
+        inner.reason = reason.clone();
+        inner.summary = summary.clone();
+        log.finish(EndInfo { status, reason, summary });
         true
     }
 }

@@ -1,5 +1,5 @@
-//! Where sessions live: a small interface over the registry's storage, so that a persistent
-//! store (SQLite, a later issue) can replace the in-memory one without touching the scheduler.
+//! Where live sessions are found: the in-memory registry of the sessions this process knows
+//! (durable storage is `crate::store`, written through by the engine).
 
 use super::session::Session;
 use std::collections::{BTreeMap, HashMap};
@@ -9,8 +9,8 @@ use uuid::Uuid;
 /// Storage of the session registry. Implementations must be cheap to call from async code
 /// (no blocking I/O under these calls; a persistent store buffers its writes).
 pub(crate) trait SessionStore: Send + Sync {
-    /// Adds a new session.
-    fn insert(&self, session: Arc<Session>);
+    /// Adds a session; returns the one it replaces (same id: a re-run).
+    fn insert(&self, session: Arc<Session>) -> Option<Arc<Session>>;
     /// The session with this id.
     fn get(&self, id: &Uuid) -> Option<Arc<Session>>;
     /// Removes and returns the session with this id.
@@ -34,10 +34,10 @@ struct MemoryInner {
 }
 
 impl SessionStore for MemoryStore {
-    fn insert(&self, session: Arc<Session>) {
+    fn insert(&self, session: Arc<Session>) -> Option<Arc<Session>> {
         let mut inner = super::write(&self.inner);
         inner.by_seq.insert(session.seq, session.id);
-        inner.by_id.insert(session.id, session);
+        inner.by_id.insert(session.id, session)
     }
 
     fn get(&self, id: &Uuid) -> Option<Arc<Session>> {

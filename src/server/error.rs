@@ -1,7 +1,7 @@
 //! The one error type of the HTTP API, written as `application/problem+json` (RFC 9457), and
 //! the middleware that makes every error response one (with the request id and path).
 
-use crate::engine::{ControlError, SubmitError};
+use crate::engine::{ControlError, RerunError, SubmitError};
 use crate::sim::scenario::ScenarioError;
 use crate::wire::{FieldProblem, Problem};
 use axum::body::Body;
@@ -141,16 +141,29 @@ impl From<SubmitError> for ApiError {
                 Self::TooManyRequests { detail: e.to_string(), retry_after_s }
             }
             SubmitError::ShuttingDown => Self::Unavailable(e.to_string()),
+            SubmitError::Storage(_) => Self::Internal(e.to_string()),
         }
     }
 }
 
 impl ApiError {
+    /// The error for a refused re-run of session `id`.
+    pub fn rerun(e: RerunError, id: &str) -> Self {
+        match e {
+            RerunError::Control(c) => Self::control(c, id),
+            RerunError::Submit(s) => s.into(),
+        }
+    }
+
     /// The error for a control request on session `id`.
     pub fn control(e: ControlError, id: &str) -> Self {
         match e {
             ControlError::NotFound => Self::NotFound(format!("no session `{id}`")),
             ControlError::Ended => Self::Conflict(format!("session `{id}` has already ended")),
+            ControlError::NotEnded => {
+                Self::Conflict(format!("session `{id}` has not ended; cancel it first"))
+            }
+            ControlError::Storage => Self::Internal("the session store failed".into()),
         }
     }
 }

@@ -50,6 +50,8 @@ pub struct ServerConfig {
     pub default_max_lag: u64,
     /// How long shutdown waits for streams to close. Default 5 s.
     pub shutdown_grace: Duration,
+    /// Directory of the SQLite store (`shoal.db`); `None`: sessions live in memory only.
+    pub data_dir: Option<std::path::PathBuf>,
 }
 
 impl Default for ServerConfig {
@@ -61,6 +63,7 @@ impl Default for ServerConfig {
             request_timeout: Duration::from_secs(30),
             default_max_lag: 1000,
             shutdown_grace: Duration::from_secs(5),
+            data_dir: None,
         }
     }
 }
@@ -103,6 +106,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/sessions/{id}", get(routes::get_session).delete(routes::delete_session))
         .route("/api/v1/sessions/{id}/scenario", get(routes::get_session_scenario))
         .route("/api/v1/sessions/{id}/cancel", post(routes::cancel_session))
+        .route("/api/v1/sessions/{id}/rerun", post(routes::rerun_session))
         .route("/api/v1/sessions/{id}/pause", post(routes::pause_session))
         .route("/api/v1/sessions/{id}/resume", post(routes::resume_session))
         .route("/api/v1/sessions/{id}/trajectory", get(routes::get_trajectory))
@@ -154,7 +158,20 @@ impl Server {
     /// Starts the engine and binds `config.bind` (port 0 picks a free port).
     pub async fn bind(config: ServerConfig) -> std::io::Result<Self> {
         let listener = TcpListener::bind(config.bind).await?;
-        let engine = Engine::start(config.engine.clone());
+        let engine = match &config.data_dir {
+            None => Engine::start(config.engine.clone()),
+            Some(dir) => {
+                let (dir, engine_config) = (dir.clone(), config.engine.clone());
+                tokio::task::spawn_blocking(move || -> Result<Engine, crate::store::StoreError> {
+                    let store = crate::store::SqliteStore::open_dir(&dir)?;
+                    tracing::info!(path = %store.path().display(), "session store");
+                    Engine::open(engine_config, Arc::new(store))
+                })
+                .await
+                .map_err(std::io::Error::other)?
+                .map_err(std::io::Error::other)?
+            }
+        };
         Ok(Self { listener, state: AppState::new(engine, config) })
     }
 

@@ -24,6 +24,7 @@ use utoipa::OpenApi;
         routes::get_session,
         routes::get_session_scenario,
         routes::cancel_session,
+        routes::rerun_session,
         routes::pause_session,
         routes::resume_session,
         routes::delete_session,

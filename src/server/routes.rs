@@ -85,7 +85,7 @@ pub async fn create_session(
         let scenario = parse_body(&body)?;
         // parse_body checked the body is UTF-8.
         let document: Arc<str> = String::from_utf8_lossy(&body).into();
-        Ok(engine.submit(scenario, document)?)
+        Ok(engine.submit(scenario, document, None)?)
     })
     .await??;
     let info = info(&session, false);
@@ -182,11 +182,34 @@ pub async fn cancel_session(
     State(state): State<AppState>,
     SessionId(id): SessionId,
 ) -> Result<Json<SessionInfo>, ApiError> {
-    let session = state
-        .engine
-        .cancel(&id, "cancelled by a client")
+    let engine = state.engine.clone();
+    let session = blocking(move || engine.cancel(&id, "cancelled by a client"))
+        .await?
         .map_err(|e| ApiError::control(e, &id.to_string()))?;
     Ok(Json(info(&session, true)))
+}
+
+/// Run an ended session again from the start, under the same id (the same scenario gives the
+/// same run: use it for a session `interrupted` by a server stop).
+#[utoipa::path(post, path = "/api/v1/sessions/{id}/rerun", tag = "sessions",
+    params(("id" = String, Path, description = "Session id (UUID)")),
+    responses(
+        (status = 200, description = "The session, queued again", body = SessionInfo),
+        (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "Not ended yet", body = Problem, content_type = "application/problem+json"),
+        (status = 429, description = "Queue full or memory budget spent; see `Retry-After`",
+            body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Shutting down", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn rerun_session(
+    State(state): State<AppState>,
+    SessionId(id): SessionId,
+) -> Result<Json<SessionInfo>, ApiError> {
+    let engine = state.engine.clone();
+    let session = blocking(move || engine.rerun(&id))
+        .await?
+        .map_err(|e| ApiError::rerun(e, &id.to_string()))?;
+    Ok(Json(info(&session, false)))
 }
 
 /// Pause a running or queued session (it keeps its place; resume continues it).
@@ -232,7 +255,10 @@ pub async fn delete_session(
     State(state): State<AppState>,
     SessionId(id): SessionId,
 ) -> Result<StatusCode, ApiError> {
-    state.engine.delete(&id).map_err(|e| ApiError::control(e, &id.to_string()))?;
+    let engine = state.engine.clone();
+    blocking(move || engine.delete(&id))
+        .await?
+        .map_err(|e| ApiError::control(e, &id.to_string()))?;
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -271,9 +297,11 @@ pub async fn get_trajectory(
 ) -> Result<Response, ApiError> {
     let session = find(&state, &id)?;
     let format = q.format.unwrap_or_default();
+    let engine = state.engine.clone();
     let bytes = blocking(move || {
+        let log = engine.log_of(&session).map_err(std::io::Error::other)?;
         let mut trajectory = Trajectory::new();
-        for frame in session.log.frames() {
+        for frame in log.frames() {
             trajectory.push_frame(&frame);
         }
         let mut out = Vec::new();

@@ -7,7 +7,7 @@
 use super::AppState;
 use super::error::ApiError;
 use super::extract::{ApiQuery, SessionId};
-use crate::engine::{ControlError, Engine, Entry, Session};
+use crate::engine::{ControlError, Engine, Entry, FrameLog, Session};
 use crate::wire::{self, ClientMsg, Encoding};
 use axum::extract::State;
 use axum::extract::ws::{
@@ -73,6 +73,17 @@ pub async fn stream(
     let upgrade = upgrade.map_err(|e| {
         ApiError::BadRequest(format!("this route needs a WebSocket upgrade: {}", e.body_text()))
     })?;
+    // An ended session restored from the store reads its log back first (blocking I/O).
+    let log = match session.log() {
+        Some(log) => log,
+        None => {
+            let (engine, s) = (state.engine.clone(), session.clone());
+            tokio::task::spawn_blocking(move || engine.log_of(&s))
+                .await
+                .map_err(|e| ApiError::Internal(format!("loading the run: {e}")))?
+                .map_err(|e| ApiError::Internal(format!("loading the run: {e}")))?
+        }
+    };
     let params = Params {
         every,
         from: q.from.unwrap_or(0),
@@ -81,7 +92,7 @@ pub async fn stream(
     };
     Ok(upgrade.max_message_size(64 << 10).on_upgrade(move |socket| async move {
         state.metrics.ws_clients.fetch_add(1, Ordering::Relaxed);
-        run_stream(socket, &state, session, params).await;
+        run_stream(socket, &state, session, log, params).await;
         state.metrics.ws_clients.fetch_sub(1, Ordering::Relaxed);
     }))
 }
@@ -170,7 +181,13 @@ impl Writer<'_> {
     }
 }
 
-async fn run_stream(socket: WebSocket, state: &AppState, session: Arc<Session>, p: Params) {
+async fn run_stream(
+    socket: WebSocket,
+    state: &AppState,
+    session: Arc<Session>,
+    log: Arc<FrameLog>,
+    p: Params,
+) {
     let (sink, source) = socket.split();
     let (control_tx, controls) = mpsc::channel(16);
     let reader = tokio::spawn(read_client(source, state.engine.clone(), session.id, control_tx));
@@ -183,7 +200,7 @@ async fn run_stream(socket: WebSocket, state: &AppState, session: Arc<Session>, 
         pending_bytes: 0,
         replies: Vec::new(),
     };
-    let outcome = write_log(&mut w, &session, p).await;
+    let outcome = write_log(&mut w, &session, &log, p).await;
     reader.abort();
     match outcome {
         Ok(()) => w.close(1000, "").await,
@@ -192,8 +209,12 @@ async fn run_stream(socket: WebSocket, state: &AppState, session: Arc<Session>, 
     }
 }
 
-async fn write_log(w: &mut Writer<'_>, session: &Session, p: Params) -> Result<(), Stop> {
-    let log = &session.log;
+async fn write_log(
+    w: &mut Writer<'_>,
+    session: &Session,
+    log: &FrameLog,
+    p: Params,
+) -> Result<(), Stop> {
     let mut changes = log.subscribe();
     w.push_text(wire::hello(&session.view(), p.every, p.from, p.encoding, p.max_lag));
     w.flush().await?;

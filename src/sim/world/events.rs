@@ -1,9 +1,9 @@
 //! Discrete events a run raises: what changed, for whom, and when.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// One of a vehicle's three actuators.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Actuator {
     /// Propeller thrust.
@@ -17,7 +17,7 @@ pub enum Actuator {
 const ACTUATORS: [Actuator; 3] = [Actuator::Thrust, Actuator::Stern, Actuator::Rudder];
 
 /// What happened.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum EventKind {
     /// An actuator command reached its limit.
@@ -48,7 +48,7 @@ pub enum EventKind {
 }
 
 /// An event at step `step` (time `t_s`) of vehicle `vehicle`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Event {
     /// Step index.
     pub step: u64,

@@ -92,6 +92,13 @@ pub struct Frame {
     pub vehicles: Vec<VehicleFrame>,
 }
 
+/// Lets code take frames owned or shared (`&[Frame]` or `&[Arc<Frame>]`) alike.
+impl AsRef<Frame> for Frame {
+    fn as_ref(&self) -> &Frame {
+        self
+    }
+}
+
 /// Why a run stopped before its end.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {

@@ -2,10 +2,10 @@
 
 use super::Frame;
 use super::metrics::{FormationMetrics, RateFit};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// A vehicle's state in the units of the stream (radians).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FinalState {
     /// (x, y, z) [m], NED.
     pub position_m: [f64; 3],
@@ -18,7 +18,7 @@ pub struct FinalState {
 }
 
 /// One vehicle's summary.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VehicleSummary {
     /// Vehicle index.
     pub vehicle: usize,
@@ -40,7 +40,7 @@ pub struct VehicleSummary {
 }
 
 /// One vehicle's formation results.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FormationSummary {
     /// Time to converge from t = 0 [s]: the first instant after which |r_e − c| < 0.1 m and
     /// |θ_le|, |ψ_le| < 1° held until the leaders' motion first changed (or the end); null if
@@ -74,7 +74,7 @@ pub struct FormationSummary {
 }
 
 /// Summary of a run (so far).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     /// Scenario name.
     pub scenario: String,

@@ -1,0 +1,146 @@
+//! The engine's side of the durable store: what a session writes at its end, how sessions are
+//! rebuilt at start-up, and how an ended session's log is read back when a client opens it.
+
+use super::log::{EndInfo, FrameLog};
+use super::session::{Inner, Session, SessionFacts};
+use super::{Engine, SessionStatus, estimate_log_bytes};
+use crate::sim::scenario::{Scenario, parse_scenario};
+use crate::sim::world::{Event, Summary};
+use crate::store::{RunEnd, RunStore, StoreError, StoredSession, codec};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+/// Largest raw (decompressed) trajectory a stored blob may expand to [bytes]: far above what
+/// admission lets a session record (`max_session_log_bytes`), so that only a corrupt blob hits it.
+const MAX_RAW_TRAJECTORY_BYTES: usize = 4 << 30;
+
+pub(crate) fn unix_s(t: SystemTime) -> f64 {
+    t.duration_since(UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+}
+
+fn from_unix_s(s: f64) -> SystemTime {
+    UNIX_EPOCH + Duration::from_secs_f64(s.max(0.0))
+}
+
+/// A session's end as it is written to the store.
+pub(crate) struct RunRecord<'a> {
+    pub session: &'a Session,
+    pub log: &'a FrameLog,
+    pub inner: &'a Inner,
+    pub status: SessionStatus,
+    pub reason: Option<&'a str>,
+    pub summary: Option<&'a Summary>,
+}
+
+impl RunRecord<'_> {
+    /// Encodes the run and commits it.
+    pub fn write(&self, store: &dyn RunStore) -> Result<(), StoreError> {
+        let frames = self.log.frames();
+        let events = self.log.events();
+        let events: Vec<&Event> = events.iter().map(|e| e.as_ref()).collect();
+        let json = |e: serde_json::Error| StoreError::Corrupt(format!("encoding JSON: {e}"));
+        let summary_json = self.summary.map(serde_json::to_string).transpose().map_err(json)?;
+        let started = self.inner.started;
+        let finished = self.inner.finished;
+        let end = RunEnd {
+            status: self.status,
+            reason: self.reason,
+            step: self.session.progress_step.load(Ordering::Relaxed),
+            started_unix_s: started.map(|(t, _)| unix_s(t)),
+            finished_unix_s: finished.map_or(0.0, |(t, _)| unix_s(t)),
+            wall_s: started
+                .zip(finished)
+                .map(|((_, t0), (_, t1))| t1.saturating_duration_since(t0).as_secs_f64()),
+            summary_json,
+            events_json: serde_json::to_string(&events).map_err(json)?,
+            events_dropped: self.log.events_dropped(),
+            n_frames: frames.len() as u64,
+            trajectory: codec::encode(&frames),
+        };
+        store.finish(&self.session.id, &end)
+    }
+}
+
+/// The facts of a stored scenario (as admission computed them).
+pub(crate) fn facts_of(scenario: &Scenario) -> SessionFacts {
+    let n_vehicles = scenario.vehicles.len();
+    let (n_steps, every) = (scenario.n_steps(), scenario.record_every_steps());
+    SessionFacts {
+        scenario_name: scenario.name.clone(),
+        n_vehicles,
+        n_steps,
+        dt_s: scenario.dt_s,
+        record_every_steps: every,
+        realtime_factor: scenario.realtime_factor,
+        reserved_bytes: estimate_log_bytes(n_steps, every, n_vehicles),
+    }
+}
+
+/// What start-up does with one stored session.
+pub(crate) enum Recovered {
+    /// Ended: back in the registry, its log in the store until opened.
+    Ended(Arc<Session>),
+    /// Queued: to be admitted again.
+    Queued(StoredSession, Scenario),
+    /// Its document no longer parses or validates (e.g. a cap was lowered): it fails.
+    Invalid(StoredSession, String),
+}
+
+/// Sorts a stored session into what start-up does with it.
+pub(crate) fn recover_one(stored: StoredSession, engine: &Engine) -> Recovered {
+    let scenario = match parse_scenario(&stored.document) {
+        Ok(s) => s,
+        Err(e) => {
+            return Recovered::Invalid(stored, format!("stored scenario no longer valid: {e}"));
+        }
+    };
+    if stored.status == SessionStatus::Queued {
+        if let Err(e) = engine.check(&scenario) {
+            return Recovered::Invalid(stored, format!("stored scenario no longer valid: {e}"));
+        }
+        return Recovered::Queued(stored, scenario);
+    }
+    let summary =
+        stored.summary_json.as_deref().and_then(|j| serde_json::from_str::<Summary>(j).ok());
+    let facts = facts_of(&scenario);
+    let status = if stored.status.is_final() { stored.status } else { SessionStatus::Interrupted };
+    Recovered::Ended(Arc::new(Session::ended(
+        stored.id,
+        stored.seq,
+        [
+            Some(from_unix_s(stored.created_unix_s)),
+            stored.started_unix_s.map(from_unix_s),
+            stored.finished_unix_s.map(from_unix_s),
+        ],
+        stored.wall_s,
+        Arc::new(scenario),
+        stored.document.into(),
+        stored.owner,
+        facts,
+        status,
+        stored.reason,
+        summary,
+        stored.step,
+        stored.n_frames,
+    )))
+}
+
+/// Reads an ended session's log back from the store.
+pub(crate) fn load_log(
+    store: &dyn RunStore,
+    session: &Session,
+    status: SessionStatus,
+    reason: Option<String>,
+    summary: Option<Summary>,
+) -> Result<FrameLog, StoreError> {
+    let end = EndInfo { status, reason, summary };
+    let Some(run) = store.load_run(&session.id)? else {
+        // Ended without a stored run (interrupted by a crash): an empty, ended log.
+        return Ok(FrameLog::ended(Vec::new(), Vec::new(), 0, end));
+    };
+    let frames = codec::decode(&run.trajectory, MAX_RAW_TRAJECTORY_BYTES)?;
+    let events: Vec<Event> = serde_json::from_str(&run.events_json)
+        .map_err(|e| StoreError::Corrupt(format!("stored events: {e}")))?;
+    Ok(FrameLog::ended(frames, events, run.events_dropped, end))
+}
