@@ -1,15 +1,12 @@
 // Shoal dashboard: talks only to the public REST + WebSocket API (api/README.md).
-import * as THREE from 'three';
-import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
-import uPlot from './vendor/uplot/uPlot.esm.js';
+// app.js wires the page; run.js holds a run's series, charts.js the uPlot charts (Figs. 2–4,
+// V₂, clearance, actuators), view3d.js the three.js view (Fig. 1).
+import { Run, loadRun } from './run.js';
+import { ChartSet, buildLayout, colour, composeCanvas, downloadCanvas } from './charts.js';
+import { createView, ned } from './view3d.js';
 
 const API = '/api/v1';
-// Okabe–Ito, reordered so that the first colours read well on white and on the dark 3D view.
-const PALETTE = ['#0072B2', '#D55E00', '#009E73', '#CC79A7', '#E69F00', '#56B4E9', '#F0E442', '#999999'];
-const colour = (i) => PALETTE[i % PALETTE.length];
-const DEG = 180 / Math.PI;
-const DEFAULT_LAMBDA = 1.7;
-const CHART_H = 150;
+const ENDED = ['completed', 'cancelled', 'failed'];
 
 const $ = (id) => document.getElementById(id);
 const el = {
@@ -17,7 +14,9 @@ const el = {
   pace: $('pace'), every: $('every'), validate: $('validate'), start: $('start'), errors: $('errors'),
   progress: $('progress'), bar: $('progress-bar'), pause: $('pause'), resume: $('resume'),
   cancel: $('cancel'), csv: $('csv'), refresh: $('refresh'), sessions: $('sessions'),
-  view: $('view'), legend: $('legend'), follow: $('follow'), fit: $('fit'), png: $('png'),
+  view: $('view'), legend: $('legend'), follow: $('follow'), sonar: $('sonar'), fit: $('fit'), png: $('png'),
+  cmpA: $('cmp-a'), cmpB: $('cmp-b'), compare: $('compare'), compareExit: $('compare-exit'),
+  charts: $('charts'), chartLegend: $('chart-legend'),
 };
 
 // ---------------------------------------------------------------- REST helpers
@@ -118,341 +117,93 @@ async function loadPreset(name) {
   clearErrors();
 }
 
-// ---------------------------------------------------------------- 3D view (NED → display)
+// ---------------------------------------------------------------- view, charts, legends
 
-// NED (north, east, down) → three.js (x, y, z) = (north, −down, east): a proper rotation
-// (right-handed to right-handed), so "up" on screen is −z_NED and the picture is not mirrored.
-const ned = (p) => new THREE.Vector3(p[0], -p[2], p[1]);
+const view = createView(el.view, { follow: () => el.follow.checked });
+buildLayout(el.charts, (id) => exportChart(id));
 
-const view = (() => {
-  const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
-  renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
-  el.view.append(renderer.domElement);
-  const scene = new THREE.Scene();
-  scene.background = new THREE.Color('#0d1b26');
-  const camera = new THREE.PerspectiveCamera(50, 2, 0.5, 20000);
-  camera.position.set(-80, 90, 160);
-  const controls = new OrbitControls(camera, renderer.domElement);
-  controls.target.set(60, -10, 20);
-  controls.enableDamping = false;
-  controls.listenToKeyEvents(el.view);
-  scene.add(new THREE.AmbientLight(0xffffff, 0.6));
-  const sun = new THREE.DirectionalLight(0xffffff, 1.2);
-  sun.position.set(100, 300, 50);
-  scene.add(sun);
+const state = {
+  ws: null, id: null, hello: null, frames: 0, lastFrame: null, ended: false, dirty: false,
+  status: null, summary: null, mode: 'live', run: null, runs: [], scenarios: new Map(),
+  rtf: null, pace: [],
+  // Main-thread time spent by the page (ms): frame handling, chart redraws, 3D renders.
+  perf: { frames: 0, frameMs: 0, draws: 0, drawMs: 0, drawMax: 0, renders: 0, renderMs: 0 },
+};
+let charts = new ChartSet(el.charts, [new Run({ name: '', n: 0 })], { live: true });
+window.__shoal = {
+  state, view, charts: () => charts, chartDefs: () => charts.defs, runs: () => state.runs,
+};
 
-  // The sea surface (z_NED = 0) as a grid, and the N / E / Down axes.
-  const grid = new THREE.GridHelper(2000, 100, 0x4a6a80, 0x2a4656);
-  scene.add(grid);
-  const axes = new THREE.Group();
-  const axis = (dir, col, text) => {
-    const len = 25;
-    const g = new THREE.BufferGeometry().setFromPoints([new THREE.Vector3(), dir.clone().multiplyScalar(len)]);
-    axes.add(new THREE.Line(g, new THREE.LineBasicMaterial({ color: col })));
-    const s = label(text, col);
-    s.position.copy(dir.clone().multiplyScalar(len + 5));
-    axes.add(s);
-  };
-  axis(ned([1, 0, 0]), '#ffffff', 'N');
-  axis(ned([0, 1, 0]), '#ffffff', 'E');
-  axis(ned([0, 0, 1]), '#ffffff', 'Down');
-  scene.add(axes);
-
-  let dynamic = new THREE.Group();
-  scene.add(dynamic);
-  let vehicles = [];
-  let structure = null;
-  let followed = null;
-
-  function label(text, col) {
-    const c = document.createElement('canvas');
-    c.width = 128; c.height = 64;
-    const g = c.getContext('2d');
-    g.font = 'bold 40px sans-serif';
-    g.fillStyle = col;
-    g.textAlign = 'center';
-    g.textBaseline = 'middle';
-    g.fillText(text, 64, 32);
-    const tex = new THREE.CanvasTexture(c);
-    const s = new THREE.Sprite(new THREE.SpriteMaterial({ map: tex, depthTest: false }));
-    s.scale.set(16, 8, 1);
-    return s;
-  }
-
-  function reset(n, maxPoints, obstacles) {
-    scene.remove(dynamic);
-    dynamic.traverse((o) => { o.geometry?.dispose(); o.material?.dispose?.(); });
-    dynamic = new THREE.Group();
-    scene.add(dynamic);
-    vehicles = [];
-    followed = null;
-    for (let i = 0; i < n; i++) {
-      const col = new THREE.Color(colour(i));
-      const positions = new Float32Array(maxPoints * 3);
-      const geom = new THREE.BufferGeometry();
-      geom.setAttribute('position', new THREE.BufferAttribute(positions, 3));
-      geom.setDrawRange(0, 0);
-      const path = new THREE.Line(geom, new THREE.LineBasicMaterial({ color: col }));
-      path.frustumCulled = false;
-      const body = new THREE.Mesh(new THREE.ConeGeometry(1.6, 6, 12), new THREE.MeshStandardMaterial({ color: col }));
-      body.visible = false;
-      const leader = new THREE.Mesh(new THREE.OctahedronGeometry(2.2),
-        new THREE.MeshBasicMaterial({ color: col, wireframe: true }));
-      leader.visible = false;
-      dynamic.add(path, body, leader);
-      vehicles.push({ path, positions, count: 0, max: maxPoints, body, leader });
-    }
-    const sg = new THREE.BufferGeometry();
-    sg.setAttribute('position', new THREE.BufferAttribute(new Float32Array(n * n * 6), 3));
-    structure = new THREE.LineSegments(sg, new THREE.LineBasicMaterial({ color: 0xbbbbbb, transparent: true, opacity: 0.5 }));
-    structure.frustumCulled = false;
-    structure.visible = false;
-    dynamic.add(structure);
-    for (const ob of obstacles ?? []) {
-      const s = ob.sphere;
-      if (!s) continue;
-      const m = new THREE.Mesh(new THREE.SphereGeometry(s.radius_m, 24, 16),
-        new THREE.MeshStandardMaterial({ color: 0x8899aa, transparent: true, opacity: 0.55 }));
-      m.position.copy(ned(s.center_m));
-      dynamic.add(m);
-    }
-  }
-
-  const up = new THREE.Vector3(0, 1, 0);
-  function addFrame(frame) {
-    const leaders = [];
-    frame.vehicles.forEach((v, i) => {
-      const w = vehicles[i];
-      if (!w) return;
-      const p = ned(v.position_m);
-      if (w.count >= w.max) { // out of room: keep every other point
-        for (let k = 0; k < w.max / 2; k++) {
-          w.positions.copyWithin(k * 3, k * 6, k * 6 + 3);
-        }
-        w.count = Math.floor(w.max / 2);
-      }
-      w.positions.set([p.x, p.y, p.z], w.count * 3);
-      w.count++;
-      w.path.geometry.setDrawRange(0, w.count);
-      w.path.geometry.attributes.position.needsUpdate = true;
-      const [, theta, psi] = v.attitude_rad;
-      const fwd = ned([Math.cos(psi) * Math.cos(theta), Math.sin(psi) * Math.cos(theta), -Math.sin(theta)]);
-      w.body.position.copy(p);
-      w.body.quaternion.setFromUnitVectors(up, fwd.normalize());
-      w.body.visible = true;
-      if (v.leader_m) {
-        w.leader.position.copy(ned(v.leader_m));
-        w.leader.visible = true;
-        leaders.push(w.leader.position);
-      }
-    });
-    if (leaders.length > 1) {
-      const a = structure.geometry.attributes.position;
-      let k = 0;
-      for (let i = 0; i < leaders.length; i++) {
-        for (let j = i + 1; j < leaders.length; j++) {
-          a.setXYZ(k++, leaders[i].x, leaders[i].y, leaders[i].z);
-          a.setXYZ(k++, leaders[j].x, leaders[j].y, leaders[j].z);
-        }
-      }
-      structure.geometry.setDrawRange(0, k);
-      a.needsUpdate = true;
-      structure.visible = true;
-    }
-    const centre = new THREE.Vector3();
-    const pts = leaders.length ? leaders : vehicles.filter((w) => w.body.visible).map((w) => w.body.position);
-    pts.forEach((q) => centre.add(q));
-    if (pts.length) centre.divideScalar(pts.length);
-    if (el.follow.checked && pts.length) {
-      if (followed) {
-        const d = centre.clone().sub(followed);
-        camera.position.add(d);
-        controls.target.add(d);
-      } else {
-        fit(centre);
-      }
-    }
-    followed = centre;
-    // The N / E / Down triad sits beside the formation, so it stays in view.
-    if (pts.length) axes.position.set(centre.x - 40, centre.y, centre.z - 40);
-  }
-
-  function fit(centre) {
-    const c = centre ?? followed ?? new THREE.Vector3();
-    controls.target.copy(c);
-    camera.position.set(c.x - 70, c.y + 110, c.z + 100);
-    controls.update();
-  }
-
-  function resize() {
-    const w = el.view.clientWidth, h = el.view.clientHeight;
-    renderer.setSize(w, h, false);
-    renderer.domElement.style.width = '100%';
-    renderer.domElement.style.height = '100%';
-    camera.aspect = w / Math.max(h, 1);
-    camera.updateProjectionMatrix();
-  }
-  new ResizeObserver(resize).observe(el.view);
-  resize();
-
-  function render() {
-    controls.update();
-    renderer.render(scene, camera);
-  }
-  return { reset, addFrame, render, fit, canvas: renderer.domElement };
-})();
-
-// ---------------------------------------------------------------- charts (uPlot)
-
-const charts = {};
-let chartDefs = [];
-
-function makeChart(id, series, opts = {}) {
-  const host = $(id);
-  host.replaceChildren();
-  const width = Math.max(host.clientWidth, 280);
-  const u = new uPlot({
-    width, height: CHART_H,
-    scales: { x: { time: false }, ...(opts.scales ?? {}) },
-    axes: [{ label: 't (s)', size: 30, labelSize: 14 }, { size: 50, ...(opts.yAxis ?? {}) }],
-    legend: { show: true, live: false },
-    cursor: { drag: { x: true, y: false } },
-    series: [{ label: 't' }, ...series],
-  }, [[], ...series.map(() => [])], host);
-  charts[id] = u;
-  return u;
+function swatch(text, col, cls = '') {
+  const s = document.createElement('span');
+  const i = document.createElement('i');
+  i.className = cls;
+  if (col) i.style.background = col;
+  s.append(i, document.createTextNode(text));
+  return s;
 }
 
-function setupCharts(n) {
-  const per = (label, extra = {}) => Array.from({ length: n }, (_, i) => ({
-    label: `${label}${i}`, stroke: colour(i), width: 1.5, spanGaps: true, ...extra,
-  }));
-  for (const d of chartDefs) d.u?.destroy();
-  const dashed = { dash: [5, 4] };
-  const ticks = (u, vals) => vals.map((v) => {
-    if (v == null) return '';
-    const e = Math.round(Math.log10(v));
-    return Math.abs(Math.log10(v) - e) < 1e-6 ? (e >= -2 && e <= 3 ? String(10 ** e) : `1e${e}`) : '';
-  });
-  chartDefs = [
-    { id: 'c-range', series: per('v'), values: (v) => [v.errors?.range_error_m ?? null] },
-    { id: 'c-theta', series: per('v'), values: (v) => [v.errors ? v.errors.theta_le_rad * DEG : null] },
-    { id: 'c-psi', series: per('v'), values: (v) => [v.errors ? v.errors.psi_le_rad * DEG : null] },
-    {
-      id: 'c-speed', interleave: true,
-      series: Array.from({ length: n }, (_, i) => [
-        { label: `u_l ${i}`, stroke: colour(i), width: 1.5, spanGaps: true },
-        { label: `leader ${i}`, stroke: colour(i), width: 1, spanGaps: true, ...dashed },
-      ]).flat(),
-      values: (v) => [v.u_l_mps ?? null, v.leader?.u_mps ?? null],
-    },
-    {
-      id: 'c-v2', interleave: true, log: true,
-      series: Array.from({ length: n }, (_, i) => [
-        { label: `V2 ${i}`, stroke: colour(i), width: 1.5, spanGaps: true },
-        { label: `bound ${i}`, stroke: colour(i), width: 1, spanGaps: true, ...dashed },
-      ]).flat(),
-      values: null, // filled in `pushFrame` (the bound needs V2(0))
-    },
-    {
-      id: 'c-act', interleave: true,
-      series: Array.from({ length: n }, (_, i) => [
-        { label: `stern ${i}`, stroke: colour(i), width: 1.5 },
-        { label: `rudder ${i}`, stroke: colour(i), width: 1, ...dashed },
-      ]).flat(),
-      values: (v) => [v.actuators.stern_rad * DEG, v.actuators.rudder_rad * DEG],
-    },
-  ];
-  for (const d of chartDefs) {
-    const opts = {};
-    if (d.log) {
-      opts.scales = {
-        y: {
-          distr: 3,
-          range: (u, min, max) => {
-            const lo = v2Min > 0 && Number.isFinite(v2Min) ? v2Min : (min > 0 ? min : 1e-6);
-            const hi = Math.max(max > 0 ? max : 1, lo * 10);
-            return [10 ** Math.floor(Math.log10(lo / 2)), 10 ** Math.ceil(Math.log10(hi))];
-          },
-        },
-      };
-      opts.yAxis = { values: ticks, grid: { stroke: 'rgba(0,0,0,0.05)', width: 1 }, ticks: { show: false } };
-    }
-    d.u = makeChart(d.id, d.series, opts);
-    d.data = [[], ...d.series.map(() => [])];
-  }
+function lineKey(text, cls) {
+  const s = document.createElement('span');
+  const i = document.createElement('i');
+  i.className = `line ${cls}`;
+  s.append(i, document.createTextNode(text));
+  return s;
 }
 
-let v2Min = Infinity;
-let v2At0 = null;
-let lambda = DEFAULT_LAMBDA;
-
-function pushFrame(frame) {
-  const t = frame.t_s;
-  for (const d of chartDefs) {
-    d.data[0].push(t);
-    let k = 1;
-    frame.vehicles.forEach((v, i) => {
-      let vals;
-      if (d.id === 'c-v2') {
-        const v2 = v.errors?.v2;
-        if (v2At0 === null) v2At0 = [];
-        if (v2At0[i] === undefined && v2 != null) v2At0[i] = { v2, t };
-        const b = v2At0[i] ? v2At0[i].v2 * Math.exp(-lambda * (t - v2At0[i].t)) : null;
-        if (v2 != null && v2 > 0) v2Min = Math.min(v2Min, v2);
-        vals = [v2 != null && v2 > 0 ? v2 : null, b != null && b > 0 ? b : null];
-      } else {
-        vals = d.values(v);
-      }
-      for (const x of vals) d.data[k++].push(x);
-    });
-  }
-}
-
-/** After λ changes (the summary gives it), recompute the bound series. */
-function recomputeBound() {
-  const d = chartDefs.find((c) => c.id === 'c-v2');
-  if (!d || !v2At0) return;
-  const ts = d.data[0];
-  v2At0.forEach((s, i) => {
-    if (!s) return;
-    const arr = d.data[2 + 2 * i];
-    for (let j = 0; j < ts.length; j++) {
-      const b = s.v2 * Math.exp(-lambda * (ts[j] - s.t));
-      arr[j] = b > 0 ? b : null;
-    }
-  });
-}
-
-function flushCharts() {
-  for (const d of chartDefs) d.u.setData(d.data, true);
-}
-
-new ResizeObserver(() => {
-  for (const d of chartDefs) {
-    const host = $(d.id);
-    if (host.clientWidth > 0) d.u.setSize({ width: host.clientWidth, height: CHART_H });
-  }
-}).observe(document.querySelector('.charts'));
-
-// ---------------------------------------------------------------- the stream
-
-const state = { ws: null, id: null, hello: null, frames: 0, lastFrame: null, ended: false, dirty: false, scenarios: new Map() };
-window.__shoal = { state, charts, chartDefs: () => chartDefs, view };
-
-function legend(n) {
+function legends(runs) {
+  const n = Math.max(0, ...runs.map((r) => r.n));
   el.legend.replaceChildren();
+  el.chartLegend.replaceChildren();
   for (let i = 0; i < n; i++) {
-    const s = document.createElement('span');
-    const sw = document.createElement('i');
-    sw.style.background = colour(i);
-    s.append(sw, document.createTextNode(`vehicle ${i}`));
-    el.legend.append(s);
+    el.legend.append(swatch(`vehicle ${i}`, colour(i)));
+    el.chartLegend.append(swatch(`vehicle ${i}`, colour(i)));
   }
-  const l = document.createElement('span');
-  l.textContent = '◇ leaders (virtual structure)';
-  el.legend.append(l);
+  if (!n) return;
+  const formation = runs.some((r) => r.hasFormation);
+  if (runs.length > 1) {
+    el.legend.append(lineKey(runs[0].label, 'solid'), lineKey(runs[1].label, 'dashed'));
+    el.chartLegend.append(lineKey(runs[0].label, 'solid'), lineKey(runs[1].label, 'dashed'));
+    if (formation) el.chartLegend.append(lineKey('reference (leader)', 'dotted'));
+    el.chartLegend.append(swatch('saturated: A grey, B hatched', 'rgba(0,0,0,0.15)'));
+  } else {
+    el.chartLegend.append(lineKey('vehicle', 'solid'));
+    if (formation) el.chartLegend.append(lineKey('reference (leader)', 'dashed'));
+    el.chartLegend.append(swatch('saturated', 'rgba(0,0,0,0.15)'));
+  }
+  if (formation) el.legend.append(lineKey('leaders (virtual structure)', 'solid grey'));
+  if (runs.some((r) => r.hasObstacles)) el.legend.append(swatch('obstacle (orange: seen by sonar)', '#8899aa'));
 }
+
+function setCharts(runs, live) {
+  charts.destroy();
+  charts = new ChartSet(el.charts, runs, { live });
+  legends(runs);
+  view.setSonar(el.sonar.checked);
+}
+
+async function exportChart(id) {
+  const c = await charts.composePng(id);
+  if (!c) return;
+  const name = state.runs.map((r) => r.name).join('-vs-') || 'shoal';
+  await downloadCanvas(c, `${name}-${id.replace(/^c-/, '')}.png`);
+}
+
+async function export3d() {
+  view.render(true);
+  const runs = state.runs;
+  const items = [];
+  const n = Math.max(0, ...runs.map((r) => r.n));
+  for (let i = 0; i < n; i++) items.push({ text: `vehicle ${i}`, colour: colour(i), swatch: true });
+  runs.forEach((r, ri) => items.push({ text: r.label, colour: '#333', dash: ri ? [6, 4] : [], width: 1.5 }));
+  if (runs.some((r) => r.hasFormation)) items.push({ text: 'leaders (virtual structure)', colour: '#8a96a3', width: 1.5 });
+  if (runs.some((r) => r.hasObstacles)) items.push({ text: 'obstacle (orange: seen by sonar)', colour: '#8899aa', swatch: true });
+  const title = `Fig. 1 — paths in 3D (NED; grid: surface, 20 m squares)${runs.length ? ': ' + runs.map((r) => r.name).join(' vs ') : ''}`;
+  const c = composeCanvas(view.canvas, title, items, null);
+  await downloadCanvas(c, `${runs.map((r) => r.name).join('-vs-') || 'shoal'}-3d.png`);
+}
+
+// ---------------------------------------------------------------- the live stream
 
 function setControls(live) {
   el.pause.disabled = !live;
@@ -461,20 +212,46 @@ function setControls(live) {
 }
 
 function updateProgress() {
+  if (state.mode === 'compare') return;
   const h = state.hello;
   if (!h) return;
   const total = h.n_steps * h.dt_s;
   const t = state.lastFrame ? state.lastFrame.t_s : 0;
   const frac = total > 0 ? t / total : 1;
   el.bar.value = frac;
+  const rtf = state.rtf && !state.ended ? `, ${state.rtf.toFixed(state.rtf < 10 ? 1 : 0)}× real time` : '';
   el.progress.textContent = `${h.scenario}: t = ${t.toFixed(1)} / ${total.toFixed(1)} s ` +
-    `(${(100 * frac).toFixed(0)} %), ${state.frames} frames` + (state.status ? ` — ${state.status}` : '');
+    `(${(100 * frac).toFixed(0)} %), ${state.frames} frames${rtf}` + (state.status ? ` — ${state.status}` : '');
+}
+
+/** Simulated seconds per wall second over the last ~2 s of frames (live sessions only). */
+function trackPace(t) {
+  const now = performance.now();
+  const p = state.pace;
+  p.push([now, t]);
+  while (p.length > 2 && now - p[0][0] > 2000) p.shift();
+  if (p.length > 1 && now - p[0][0] > 300) state.rtf = (t - p[0][1]) / ((now - p[0][0]) / 1000);
+}
+
+async function scenarioOf(id) {
+  if (state.scenarios.has(id)) return state.scenarios.get(id);
+  const r = await api(`/sessions/${id}/scenario`);
+  const doc = r.ok ? r.body : null;
+  if (doc) state.scenarios.set(id, doc);
+  return doc;
+}
+
+function closeStream() {
+  if (state.ws) { state.ws.onclose = null; state.ws.onmessage = null; state.ws.close(); state.ws = null; }
 }
 
 function openStream(id, scenario) {
-  if (state.ws) { state.ws.onclose = null; state.ws.onmessage = null; state.ws.close(); }
-  Object.assign(state, { id, hello: null, frames: 0, lastFrame: null, ended: false, status: 'connecting' });
-  v2Min = Infinity; v2At0 = null; lambda = DEFAULT_LAMBDA;
+  closeStream();
+  leaveCompareUi();
+  Object.assign(state, {
+    id, hello: null, frames: 0, lastFrame: null, ended: false, status: 'connecting', summary: null,
+    run: null, runs: [], rtf: null, pace: [], mode: 'live',
+  });
   const every = Math.max(1, Math.floor(Number(el.every.value) || 1));
   const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
   const ws = new WebSocket(`${proto}//${location.host}${API}/sessions/${id}/stream?every=${every}`);
@@ -484,6 +261,7 @@ function openStream(id, scenario) {
   el.csv.classList.remove('disabled');
   el.csv.removeAttribute('aria-disabled');
   el.csv.removeAttribute('tabindex');
+  let live = false;
   ws.onmessage = (ev) => {
     if (typeof ev.data !== 'string') return;
     const msg = JSON.parse(ev.data);
@@ -491,39 +269,47 @@ function openStream(id, scenario) {
       case 'hello': {
         state.hello = msg;
         state.status = msg.status;
+        live = !ENDED.includes(msg.status);
+        const run = new Run({ id, name: msg.scenario, n: msg.n_vehicles, scenario });
+        state.run = run;
+        state.runs = [run];
         const maxPoints = Math.ceil(msg.n_steps / Math.max(1, msg.decimation)) + 4;
-        view.reset(msg.n_vehicles, Math.min(maxPoints, 200000), scenario?.obstacles);
-        setupCharts(msg.n_vehicles);
-        legend(msg.n_vehicles);
-        setControls(!['completed', 'cancelled', 'failed'].includes(msg.status));
+        view.reset(msg.n_vehicles, Math.min(maxPoints, 200000), scenario);
+        setCharts([run], true);
+        setControls(live);
         setStatus(`Streaming ${msg.scenario} (${id.slice(0, 8)})`);
         break;
       }
-      case 'frame':
+      case 'frame': {
+        const t0 = performance.now();
         state.frames++;
         state.lastFrame = msg;
         if (state.status === 'queued') state.status = 'running';
-        pushFrame(msg);
+        state.run.push(msg);
         view.addFrame(msg);
+        if (live) trackPace(msg.t_s);
         state.dirty = true;
+        state.perf.frames++;
+        state.perf.frameMs += performance.now() - t0;
         break;
+      }
       case 'gap':
         setStatus(`Skipped ${msg.skipped_frames} frames (the page fell behind)`);
         break;
       case 'summary':
-        if (msg.summary?.lambda_per_s) {
-          lambda = msg.summary.lambda_per_s;
-          recomputeBound();
-          state.dirty = true;
-        }
         state.summary = msg.summary;
+        state.run?.setLambda(msg.summary?.lambda_per_s);
+        state.dirty = true;
         break;
       case 'end':
         state.ended = true;
         state.status = msg.status + (msg.reason ? ` (${msg.reason})` : '');
+        state.run?.finish();
+        if (el.follow.checked) view.fitAll(); // the whole run, as in the paper's Fig. 1
         setControls(false);
         setStatus(`Session ${id.slice(0, 8)} ${state.status}`);
         state.dirty = true;
+        state.forceDraw = true;
         refreshSessions();
         break;
       case 'ack':
@@ -544,23 +330,102 @@ function openStream(id, scenario) {
 }
 
 function loop() {
-  if (state.dirty) {
+  const p = state.perf;
+  let t0 = performance.now();
+  if (state.dirty && charts.update(!!state.forceDraw)) {
     state.dirty = false;
-    flushCharts();
+    state.forceDraw = false;
     updateProgress();
+    const dt = performance.now() - t0;
+    p.draws++;
+    p.drawMs += dt;
+    p.drawMax = Math.max(p.drawMax, dt);
   }
-  view.render();
+  t0 = performance.now();
+  if (view.render()) {
+    p.renders++;
+    p.renderMs += performance.now() - t0;
+  }
   requestAnimationFrame(loop);
+}
+
+// ---------------------------------------------------------------- compare mode
+
+function leaveCompareUi() {
+  el.compareExit.disabled = true;
+  if (state.mode === 'compare') el.follow.checked = true;
+}
+
+async function compare(idA, idB) {
+  if (!idA || !idB) { setStatus('Compare: pick two finished runs'); return; }
+  closeStream();
+  setControls(false);
+  el.compare.disabled = true;
+  setStatus('Loading the two runs…');
+  try {
+    const [a, b] = await Promise.all([loadRun(api, idA, 'A'), loadRun(api, idB, 'B')]);
+    Object.assign(state, { mode: 'compare', runs: [a, b], run: null, hello: null, id: null });
+    el.follow.checked = false;
+    setCharts([a, b], false);
+    charts.update(true);
+    view.showRuns([a, b]);
+    el.compareExit.disabled = false;
+    el.bar.value = 1;
+    el.progress.textContent = `Comparing ${a.label} (solid) with ${b.label} (dashed)`;
+    setStatus(`Comparing ${a.name} and ${b.name}`);
+  } catch (e) {
+    setStatus(`Compare failed: ${e.message}`);
+  } finally {
+    el.compare.disabled = false;
+  }
+}
+
+function exitCompare() {
+  leaveCompareUi();
+  Object.assign(state, { mode: 'live', runs: [], run: null });
+  setCharts([new Run({ name: '', n: 0 })], true);
+  view.reset(0, 1, null);
+  view.fitAt(ned([45, 15, 15]));
+  el.progress.textContent = 'No session.';
+  el.bar.value = 0;
+  setStatus('Ready: pick a preset or edit the scenario, then Start.');
+}
+
+function fillCompareSelects(list) {
+  const ended = list.filter((s) => ENDED.includes(s.status) && s.progress?.frames_recorded > 0);
+  for (const [sel, pick] of [[el.cmpA, 1], [el.cmpB, 0]]) {
+    const keep = sel.value;
+    sel.replaceChildren();
+    if (!ended.length) {
+      const o = document.createElement('option');
+      o.value = '';
+      o.textContent = '(no finished run)';
+      sel.append(o);
+      continue;
+    }
+    for (const s of ended) {
+      const o = document.createElement('option');
+      o.value = s.id;
+      o.textContent = `${s.scenario} · ${s.id.slice(0, 8)} (${s.status})`;
+      sel.append(o);
+    }
+    sel.value = ended.some((s) => s.id === keep) ? keep : ended[Math.min(pick, ended.length - 1)].id;
+  }
 }
 
 // ---------------------------------------------------------------- sessions list
 
 async function refreshSessions() {
-  const r = await api('/sessions?limit=20');
+  // The API lists oldest first: ask for the total, then for the newest page.
+  const head = await api('/sessions?limit=1');
+  if (!head.ok) return;
+  const total = head.body.total ?? 0;
+  const r = await api(`/sessions?limit=50&offset=${Math.max(0, total - 50)}`);
   if (!r.ok) return;
-  el.sessions.replaceChildren();
   const list = [...r.body.sessions].sort((a, b) => b.created_at_unix_s - a.created_at_unix_s);
-  for (const s of list) {
+  fillCompareSelects(list);
+  el.sessions.replaceChildren();
+  for (const s of list.slice(0, 20)) {
     const li = document.createElement('li');
     const st = document.createElement('span');
     st.className = 'st';
@@ -573,7 +438,7 @@ async function refreshSessions() {
     open.className = 'small';
     open.textContent = s.status === 'running' || s.status === 'queued' ? 'Watch' : 'Replay';
     open.setAttribute('aria-label', `${open.textContent} ${s.scenario} session ${s.id.slice(0, 8)}`);
-    open.addEventListener('click', () => openStream(s.id, state.scenarios.get(s.id)));
+    open.addEventListener('click', async () => openStream(s.id, await scenarioOf(s.id)));
     const csv = document.createElement('a');
     csv.href = `${API}/sessions/${s.id}/trajectory?format=csv`;
     csv.textContent = 'CSV';
@@ -631,16 +496,12 @@ el.resume.addEventListener('click', control('resume'));
 el.cancel.addEventListener('click', control('cancel'));
 el.refresh.addEventListener('click', refreshSessions);
 el.fit.addEventListener('click', () => view.fit());
-el.png.addEventListener('click', () => {
-  view.render();
-  const a = document.createElement('a');
-  a.href = view.canvas.toDataURL('image/png');
-  a.download = `${state.hello?.scenario ?? 'shoal'}-3d.png`;
-  a.click();
-});
+el.png.addEventListener('click', export3d);
+el.sonar.addEventListener('change', () => view.setSonar(el.sonar.checked));
+el.compare.addEventListener('click', () => compare(el.cmpA.value, el.cmpB.value));
+el.compareExit.addEventListener('click', exitCompare);
 
-setupCharts(0);
-view.fit(ned([45, 15, 15])); // where the paper presets start
+view.fitAt(ned([45, 15, 15])); // where the paper presets start
 requestAnimationFrame(loop);
 loadPresets().then(() => setStatus('Ready: pick a preset or edit the scenario, then Start.'));
 refreshSessions();
