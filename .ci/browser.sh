@@ -28,7 +28,9 @@ BIN="${CARGO_TARGET_DIR:-target}/release/shoal"
 
 PORT="${SHOAL_BROWSER_PORT:-$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')}"
 LOG="$(mktemp)"
-"$BIN" serve --bind "127.0.0.1:$PORT" >"$LOG" 2>&1 &
+# A fresh store per run: the page is tested over the real SQLite store, from empty.
+DATA="$(mktemp -d)"
+"$BIN" serve --bind "127.0.0.1:$PORT" --data-dir "$DATA" >"$LOG" 2>&1 &
 SERVER=$!
 stop_server() {
   if kill -0 "$SERVER" 2>/dev/null; then

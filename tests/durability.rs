@@ -211,7 +211,7 @@ async fn kill_9_mid_run_leaves_it_interrupted_and_its_rerun_is_the_uninterrupted
         .and_then(|r| r.split(')').next())
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no step in `{reason}`"));
-    assert!(step >= 1000 && step < 4000, "interrupted at step {step}");
+    assert!((1000..4000).contains(&step), "interrupted at step {step}");
     assert_eq!(s["progress"]["step"], step);
 
     let r = server.post(&format!("/api/v1/sessions/{id}/rerun"), &json!({})).await;

@@ -82,7 +82,7 @@ pub(crate) enum Recovered {
     /// Ended: back in the registry, its log in the store until opened.
     Ended(Arc<Session>),
     /// Queued: to be admitted again.
-    Queued(StoredSession, Scenario),
+    Queued(StoredSession, Box<Scenario>),
     /// Its document no longer parses or validates (e.g. a cap was lowered): it fails.
     Invalid(StoredSession, String),
 }
@@ -99,7 +99,7 @@ pub(crate) fn recover_one(stored: StoredSession, engine: &Engine) -> Recovered {
         if let Err(e) = engine.check(&scenario) {
             return Recovered::Invalid(stored, format!("stored scenario no longer valid: {e}"));
         }
-        return Recovered::Queued(stored, scenario);
+        return Recovered::Queued(stored, Box::new(scenario));
     }
     let summary =
         stored.summary_json.as_deref().and_then(|j| serde_json::from_str::<Summary>(j).ok());

@@ -321,7 +321,7 @@ impl Engine {
                         s.id,
                         s.seq,
                         s.created_unix_s,
-                        scenario,
+                        *scenario,
                         s.document,
                         s.owner,
                     ) {

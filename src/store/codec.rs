@@ -9,7 +9,7 @@
 //!
 //! Layout before compression (all little-endian):
 //! `MAGIC, n_frames: u64, n_vehicles: u64`, the step column (u64, delta-coded), the t_s column,
-//! then for each vehicle its [`F64_FIELDS`] columns (frame-major within a column), then its
+//! then for each vehicle its `F64_FIELDS` columns (frame-major within a column), then its
 //! flag byte column and its `detected_mask` column.
 
 use crate::sim::model::{Actuators, VehicleState};

@@ -22,7 +22,7 @@ pub fn rk4_step(
 /// [`rk4_step`] given the trig of `state`'s attitude, returning the trig of the new state's
 /// as well: a caller that steps the same vehicle again saves the three `sin_cos` calls that
 /// would otherwise start every step (~13 % of it). The new trig comes from the angle-sum
-/// formulas of [`EulerTrig::shifted`], so it equals a fresh `EulerTrig::of` to a few units in
+/// formulas of `EulerTrig::shifted`, so it equals a fresh `EulerTrig::of` to a few units in
 /// the last place; a caller that carries it for many steps refreshes it now and then (see
 /// `World::step`) so that those roundings cannot accumulate.
 #[inline]

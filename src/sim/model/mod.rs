@@ -11,6 +11,6 @@ mod plant;
 pub use dynamics::{
     Actuators, EulerTrig, ModelError, VehicleModel, VehicleState, eta_dot, rotation_zyx,
 };
-pub use integrator::{FLUSH_TO_ZERO_BELOW, rk4_step, rk4_step_with};
+pub use integrator::{FLUSH_TO_ZERO_BELOW, rk4_step, rk4_step_carrying, rk4_step_with};
 pub use params::{ParamError, VEHICLE_PRESETS, VehicleParams};
 pub use plant::{DESIGN_MODEL_FIN_SPEED_MPS, Plant, PlantKind};

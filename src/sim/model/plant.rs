@@ -133,7 +133,7 @@ impl Plant {
     }
 
     /// [`Self::step`] given the trig of `state`'s attitude; returns the new state's trig too
-    /// (see [`rk4_step_carrying`]).
+    /// (see `integrator::rk4_step_carrying`).
     #[inline]
     pub fn step_carrying(
         &self,
