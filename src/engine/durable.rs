@@ -83,8 +83,9 @@ pub(crate) enum Recovered {
     Ended(Arc<Session>),
     /// Queued: to be admitted again.
     Queued(StoredSession, Box<Scenario>),
-    /// Its document no longer parses or validates (e.g. a cap was lowered): it fails.
-    Invalid(StoredSession, String),
+    /// Queued, but its document no longer parses or validates (e.g. a cap was lowered): it
+    /// fails, and is listed as failed when its document still parses.
+    Invalid(StoredSession, String, Option<Arc<Session>>),
 }
 
 /// Sorts a stored session into what start-up does with it.
@@ -92,14 +93,25 @@ pub(crate) fn recover_one(stored: StoredSession, engine: &Engine) -> Recovered {
     let scenario = match parse_scenario(&stored.document) {
         Ok(s) => s,
         Err(e) => {
-            return Recovered::Invalid(stored, format!("stored scenario no longer valid: {e}"));
+            return Recovered::Invalid(
+                stored,
+                format!("stored scenario no longer valid: {e}"),
+                None,
+            );
         }
     };
     if stored.status == SessionStatus::Queued {
-        if let Err(e) = engine.check(&scenario) {
-            return Recovered::Invalid(stored, format!("stored scenario no longer valid: {e}"));
-        }
-        return Recovered::Queued(stored, Box::new(scenario));
+        let Err(e) = engine.check(&scenario) else {
+            return Recovered::Queued(stored, Box::new(scenario));
+        };
+        let reason = format!("stored scenario no longer valid: {e}");
+        let mut failed = stored.clone();
+        failed.status = SessionStatus::Failed;
+        failed.reason = Some(reason.clone());
+        let Recovered::Ended(session) = recover_one(failed, engine) else {
+            unreachable!("a failed session is recovered as ended")
+        };
+        return Recovered::Invalid(stored, reason, Some(session));
     }
     let summary =
         stored.summary_json.as_deref().and_then(|j| serde_json::from_str::<Summary>(j).ok());

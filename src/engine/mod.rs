@@ -329,7 +329,7 @@ impl Engine {
                         Err(e) => tracing::error!(session = %s.id, "could not re-queue: {e}"),
                     }
                 }
-                durable::Recovered::Invalid(s, reason) => {
+                durable::Recovered::Invalid(s, reason, session) => {
                     invalid += 1;
                     tracing::warn!(session = %s.id, "{reason}");
                     let end = crate::store::RunEnd {
@@ -346,6 +346,9 @@ impl Engine {
                         trajectory: crate::store::codec::encode(&[] as &[crate::sim::world::Frame]),
                     };
                     durable.finish(&s.id, &end)?;
+                    if let Some(session) = session {
+                        engine.inner.store.insert(session);
+                    }
                 }
             }
         }

@@ -465,14 +465,25 @@ impl EulerTrig {
                 return angle.sin_cos();
             }
             let d2 = d * d;
-            // |d| ≤ 0.05: the first omitted terms, d⁹/9! and d¹⁰/10!, are below 1e-17.
-            let sin_d = d
-                * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))));
-            let cos_d = 1.0
-                - d2 * 0.5
-                    * (1.0
-                        - d2 * (1.0 / 12.0)
-                            * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0))));
+            let (sin_d, cos_d) = if d.abs() <= 4e-3 {
+                // The usual case (h/2 · rate at dt = 0.01 s): the first omitted terms, d⁷/7!
+                // and d⁶/6!, are below 1e-17.
+                (
+                    d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0))),
+                    1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0)),
+                )
+            } else {
+                // |d| ≤ 0.05: the first omitted terms, d⁹/9! and d¹⁰/10!, are below 1e-17.
+                (
+                    d * (1.0
+                        - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0)))),
+                    1.0 - d2
+                        * 0.5
+                        * (1.0
+                            - d2 * (1.0 / 12.0)
+                                * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0)))),
+                )
+            };
             let (s, c) = base;
             (s * cos_d + c * sin_d, c * cos_d - s * sin_d)
         }
@@ -509,6 +520,29 @@ mod tests {
 
     fn remus() -> VehicleModel {
         VehicleModel::new(VehicleParams::remus100()).unwrap()
+    }
+
+    /// The angle-sum update agrees with `sin_cos` of the moved angles to rounding, in each of
+    /// its regimes (short series, long series, direct) and at their borders.
+    #[test]
+    fn shifted_trig_is_sin_cos_of_the_moved_angles() {
+        let mut worst = 0.0f64;
+        for base in [-3.1, -1.2, -0.3, 0.0, 0.2, 1.0, 2.9, 40.0] {
+            for d in [1e-9, 1e-5, 1e-3, 3.9e-3, 4e-3, 4.1e-3, 0.01, 0.03, 0.05, 0.051, 0.3] {
+                for d in [d, -d] {
+                    let eta0 = Vector6::new(0.0, 0.0, 0.0, base, base * 0.5, -base);
+                    let t0 = EulerTrig::of(&eta0);
+                    let mut eta1 = eta0;
+                    for k in 3..6 {
+                        eta1[k] += d;
+                    }
+                    let shifted = t0
+                        .shifted(&eta1, [eta1[3] - eta0[3], eta1[4] - eta0[4], eta1[5] - eta0[5]]);
+                    worst = worst.max(shifted.max_difference(&EulerTrig::of(&eta1)));
+                }
+            }
+        }
+        assert!(worst < 1e-15, "shifted trig off by {worst:e}");
     }
 
     #[test]

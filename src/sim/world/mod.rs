@@ -155,6 +155,8 @@ pub struct World {
     stats: Vec<VehicleStats>,
     /// Each vehicle's attitude trig, carried from step to step (see `TRIG_REFRESH_STEPS`).
     trig: Vec<EulerTrig>,
+    /// The open-loop command last applied (before the limits).
+    open_loop_wanted: Option<Actuators>,
 }
 
 /// Steps between exact recomputations of the carried attitude trig. Between them each step
@@ -232,6 +234,7 @@ impl World {
             events: Vec::new(),
             stats: vec![VehicleStats::default(); n],
             trig: Vec::new(),
+            open_loop_wanted: None,
         };
         world.refresh_trig();
         world.update_commands();
@@ -314,9 +317,8 @@ impl World {
         }
         // k·dt, not a running sum, so that times do not drift.
         self.frame.t_s = self.frame.step as f64 * dt;
-        self.check_divergence()?;
+        self.check_divergence_and_peaks()?;
         self.update_commands();
-        self.update_peaks();
         Ok(&self.frame)
     }
 
@@ -337,10 +339,11 @@ impl World {
         self.trig.extend(self.frame.vehicles.iter().map(|vf| EulerTrig::of(&vf.state.eta)));
     }
 
-    fn check_divergence(&self) -> Result<(), SimError> {
+    /// Screens every vehicle for divergence and updates its peak speed (one pass).
+    fn check_divergence_and_peaks(&mut self) -> Result<(), SimError> {
         let b = self.bounds;
         let (max_speed_sq, max_rate) = (b.max_speed_mps * b.max_speed_mps, b.max_rate_radps);
-        for (vehicle, vf) in self.frame.vehicles.iter().enumerate() {
+        for (vehicle, (vf, stats)) in self.frame.vehicles.iter().zip(&mut self.stats).enumerate() {
             let s = &vf.state;
             // Cheap screen first: a NaN or infinity anywhere makes the sum × 0 a NaN.
             let sum = s.eta.sum() + s.nu.sum();
@@ -353,6 +356,7 @@ impl World {
             {
                 return Err(self.divergence_reason(vehicle));
             }
+            stats.peak_speed_sq = stats.peak_speed_sq.max(speed_sq);
         }
         Ok(())
     }
@@ -393,6 +397,12 @@ impl World {
         match &mut self.controller {
             Controller::OpenLoop(ol) => {
                 let wanted = ol.command_at(t_s);
+                // The limits are a pure function of the wanted command, the same for every
+                // step of a schedule segment: nothing changes until the schedule does.
+                if self.open_loop_wanted == Some(wanted) {
+                    return;
+                }
+                self.open_loop_wanted = Some(wanted);
                 for (vehicle, (vf, plant)) in
                     self.frame.vehicles.iter_mut().zip(&self.plants).enumerate()
                 {
