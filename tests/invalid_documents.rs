@@ -217,6 +217,44 @@ fn cases() -> Vec<Case> {
             "divergence.max_speed",
             "unknown field `max_speed`",
         ),
+        // Keys that are not plain names are quoted in paths (found by tests/fuzz_scenarios.rs:
+        // an empty key at the root was reported at `(root)`, naming no field).
+        case(
+            "empty key at the root",
+            Edit(|d| set(d, "/", json!(1))),
+            "[\"\"]",
+            "unknown field ``",
+        ),
+        case(
+            "key `?` at the root",
+            Edit(|d| set(d, "/?", json!(1))),
+            "[\"?\"]",
+            "unknown field `?`",
+        ),
+        case(
+            "key with a dot in a vehicle",
+            Edit(|d| set(d, "/vehicles/0/a.b", json!(1))),
+            "vehicles[0][\"a.b\"]",
+            "unknown field `a.b`",
+        ),
+        case(
+            "parameter name with a dot",
+            Edit(|d| set(d, "/vehicles/0/params/x.y", json!(1))),
+            "vehicles[0].params[\"x.y\"]",
+            "unknown parameter",
+        ),
+        case(
+            "empty key in control",
+            Edit(|d| set(d, "/control/", json!(1))),
+            "control[\"\"]",
+            "unknown field ``",
+        ),
+        case(
+            "key holding control characters in control",
+            Edit(|d| set(d, "/control/\u{1}x\u{1}y", json!(1))),
+            "control[\"\\u0001x\\u0001y\"]",
+            "unknown field `\u{1}x\u{1}y`",
+        ),
         // Control kind.
         case(
             "unknown control kind",

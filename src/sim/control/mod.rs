@@ -37,7 +37,41 @@ fn nested<E: de::Error>(path: impl std::fmt::Display, msg: impl std::fmt::Displa
 }
 
 fn variant<T: for<'a> Deserialize<'a>, E: de::Error>(rest: serde_json::Value) -> Result<T, E> {
-    serde_path_to_error::deserialize(rest).map_err(|e| nested(e.path(), e.inner()))
+    serde_path_to_error::deserialize(rest).map_err(|e| nested(format_path(e.path()), e.inner()))
+}
+
+/// A serde_path_to_error path as error messages print it: `vehicles[1].initial.position_m`,
+/// `(root)` for the document itself. A key that is not a plain name (letters, digits, `_`) is
+/// written `["key"]`, JSON-escaped, so that every path names its field unambiguously: printed
+/// bare, a key `""` would read as the root, `?` as serde_path_to_error's placeholder, `a.b` as
+/// two fields, and one holding [`NESTED_PATH_MARK`] would break the nested-path message.
+/// Unknown segments (`?`: a syntax error left the key unknown) are left out.
+pub(crate) fn format_path(path: &serde_path_to_error::Path) -> String {
+    use serde_path_to_error::Segment;
+    let mut out = String::new();
+    for segment in path {
+        match segment {
+            Segment::Seq { index } => out.push_str(&format!("[{index}]")),
+            Segment::Map { key } | Segment::Enum { variant: key } => push_key(&mut out, key),
+            Segment::Unknown => {}
+        }
+    }
+    if out.is_empty() { "(root)".to_string() } else { out }
+}
+
+/// Appends the object key `key` to the path `out` (see [`format_path`]).
+pub(crate) fn push_key(out: &mut String, key: &str) {
+    let plain = !key.is_empty() && key.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+    if plain {
+        if !out.is_empty() {
+            out.push('.');
+        }
+        out.push_str(key);
+    } else {
+        out.push('[');
+        out.push_str(&serde_json::to_string(key).unwrap_or_default());
+        out.push(']');
+    }
 }
 
 impl<'de> Deserialize<'de> for Control {

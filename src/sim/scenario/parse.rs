@@ -1,7 +1,7 @@
 //! Parsing a scenario document from JSON text, with the JSON path of every type error.
 
 use super::{FieldError, Scenario, ScenarioError};
-use crate::sim::control::NESTED_PATH_MARK;
+use crate::sim::control::{NESTED_PATH_MARK, format_path};
 
 /// Parses a document (no range checks: see [`Scenario::validate`]). Syntax errors, wrong
 /// types, missing and unknown fields are reported with their JSON path.
@@ -14,12 +14,13 @@ pub fn parse_scenario(json: &str) -> Result<Scenario, ScenarioError> {
 }
 
 fn path_error(path: &serde_path_to_error::Path, inner: &serde_json::Error) -> ScenarioError {
-    let outer = display_path(&path.to_string());
+    let outer = format_path(path);
     let message = inner.to_string();
-    // An error from inside a `control` variant carries its own path (see control::nested).
+    // An error from inside a `control` variant carries its own path (see control::nested),
+    // already formatted, so it cannot hold the mark: the second mark ends it.
     let mut parts = message.splitn(3, NESTED_PATH_MARK);
     if let (Some(""), Some(inner_path), Some(rest)) = (parts.next(), parts.next(), parts.next()) {
-        let joined = match (outer.as_str(), display_path(inner_path).as_str()) {
+        let joined = match (outer.as_str(), inner_path) {
             (o, "(root)") => o.to_string(),
             ("(root)", i) => i.to_string(),
             (o, i) if i.starts_with('[') => format!("{o}{i}"),
@@ -42,18 +43,4 @@ fn name_the_field(parent: String, message: &str) -> String {
         Some(f) => format!("{parent}.{f}"),
         None => parent,
     }
-}
-
-/// serde_path_to_error's path as we print it: `(root)` for the document itself, and no `?`
-/// segments (it writes `?` where a syntax error left the key unknown).
-fn display_path(p: &str) -> String {
-    let mut p = p;
-    loop {
-        let trimmed = p.strip_suffix(".?").or_else(|| p.strip_suffix('?')).unwrap_or(p);
-        if trimmed == p {
-            break;
-        }
-        p = trimmed;
-    }
-    if p.is_empty() || p == "." { "(root)".to_string() } else { p.to_string() }
 }

@@ -2,7 +2,7 @@
 
 use super::{FieldError, Scenario, ScenarioError};
 use crate::sim::control::formation::GainSchedule;
-use crate::sim::control::{Control, Formation, OpenLoop};
+use crate::sim::control::{Control, Formation, OpenLoop, push_key};
 use crate::sim::model::PlantKind;
 use crate::sim::model::{ParamError, VEHICLE_PRESETS, VehicleModel, VehicleParams};
 use crate::sim::world::{Obstacle, Structure};
@@ -184,7 +184,7 @@ fn check_vehicle(c: &mut Checker, i: usize, v: &super::VehicleSpec) {
             // Serializes the whole parameter set: once per vehicle, not once per override.
             let known = VehicleParams::names();
             for (name, value) in &v.params {
-                let path = format!("{base}.params.{name}");
+                let path = param_path(&base, name);
                 if !known.iter().any(|n| n == name) {
                     c.err(path, format!("unknown parameter of model `{}`", v.model));
                     overrides_ok = false;
@@ -196,7 +196,7 @@ fn check_vehicle(c: &mut Checker, i: usize, v: &super::VehicleSpec) {
                 match preset.with_overrides(&v.params) {
                     Err(
                         ref e @ (ParamError::Unknown(ref name) | ParamError::NotOptional(ref name)),
-                    ) => c.err(format!("{base}.params.{name}"), e.to_string()),
+                    ) => c.err(param_path(&base, name), e.to_string()),
                     Err(e) => c.err(format!("{base}.params"), e.to_string()),
                     Ok(params) => {
                         if let Err(crate::sim::model::ModelError::Param { name, reason }) =
@@ -223,6 +223,14 @@ fn check_vehicle(c: &mut Checker, i: usize, v: &super::VehicleSpec) {
     }
     c.finite3(&format!("{base}.initial.velocity_mps"), &init.velocity_mps);
     c.finite3(&format!("{base}.initial.rates_dps"), &init.rates_dps);
+}
+
+/// The path of parameter `name` of the vehicle at `base`; a name that is not a plain key is
+/// quoted, as the parser's paths quote it.
+fn param_path(base: &str, name: &str) -> String {
+    let mut path = format!("{base}.params");
+    push_key(&mut path, name);
+    path
 }
 
 fn check_open_loop(c: &mut Checker, ol: &OpenLoop) {
