@@ -526,6 +526,19 @@ fn cases() -> Vec<Case> {
             "control.schedule[0].stern_deg",
             "±90",
         ),
+        // Structure (formation control).
+        case(
+            "more motion segments than the cap",
+            Edit(|d| {
+                *d = serde_json::to_value(preset("paper-fig1").expect("preset paper-fig1"))
+                    .expect("a preset serializes");
+                let segments: Vec<Value> =
+                    (0..1001).map(|i| json!({"from_s": f64::from(i), "speed_mps": 3.0})).collect();
+                set(d, "/structure/motion", Value::Array(segments));
+            }),
+            "structure.motion",
+            "at most 1000 segments",
+        ),
     ]
 }
 

@@ -320,6 +320,12 @@ fn check_formation(c: &mut Checker, f: &Formation, dt_s: f64) {
     }
 }
 
+/// Most motion segments a structure may have. A run keeps convergence counters per vehicle
+/// and segment, and the summary reports a reconvergence time for each, so memory grows with
+/// vehicles × segments: without a cap, a 1.8 MB document (128 vehicles, 30 813 segments) grew
+/// the heap by 136 MB while its world was built and stepped (found by tests/fuzz_scenarios.rs).
+pub const MAX_MOTION_SEGMENTS: usize = 1000;
+
 fn check_structure(c: &mut Checker, s: &Structure, n_vehicles: usize) {
     if s.leaders_m.len() != n_vehicles {
         c.err(
@@ -335,6 +341,13 @@ fn check_structure(c: &mut Checker, s: &Structure, n_vehicles: usize) {
     }
     if s.motion.is_empty() {
         c.err("structure.motion", "must have at least one segment");
+    }
+    if s.motion.len() > MAX_MOTION_SEGMENTS {
+        c.err(
+            "structure.motion",
+            format!("at most {MAX_MOTION_SEGMENTS} segments, got {}", s.motion.len()),
+        );
+        return;
     }
     for (k, m) in s.motion.iter().enumerate() {
         let p = format!("structure.motion[{k}]");
