@@ -1534,6 +1534,46 @@ fn building_a_world_does_not_allocate_per_step() {
     }
 }
 
+/// The documents behind the bugs the fuzzer found are refused, in time, with a field's path.
+#[test]
+fn the_documents_the_fuzzer_found_stay_fixed() {
+    let value = |name: &str| serde_json::to_value(preset(name).expect("a preset")).expect("JSON");
+    // An empty key at the root was reported at `(root)`.
+    let mut empty_key = value("remus-turn");
+    empty_key[""] = json!(1);
+    // ζ = 1e62 made World::new loop forever in the command filter's matrix exponential.
+    let mut zeta = value("paper-as-printed");
+    zeta["control"]["command_filter"]["zeta"] = json!(1e62);
+    // 128 vehicles × 30 813 motion segments grew the heap by 136 MB.
+    let mut segments = value("paper-fig1");
+    let (vehicle, leader) =
+        (segments["vehicles"][0].clone(), segments["structure"]["leaders_m"][0].clone());
+    segments["vehicles"] = Value::Array(vec![vehicle; 128]);
+    segments["structure"]["leaders_m"] = Value::Array(vec![leader; 128]);
+    segments["structure"]["motion"] = (0..30_813)
+        .map(|i| json!({"from_s": f64::from(i) * 0.1, "speed_mps": 3.0, "yaw_rate_dps": 1.0}))
+        .collect();
+    for (what, doc, path) in [
+        ("empty key", empty_key, "[\"\"]"),
+        ("huge ζ", zeta, "control.command_filter.zeta"),
+        ("many segments", segments, "structure.motion"),
+    ] {
+        let text = doc.to_string();
+        let t0 = Instant::now();
+        let (outcome, heap) = measure_heap(|| check_document(&text));
+        let took = t0.elapsed();
+        let outcome = outcome.unwrap_or_else(|e| panic!("{what}: {e}"));
+        assert_ne!(outcome, Outcome::Accepted, "{what}");
+        assert!(took <= PER_DOCUMENT_LIMIT, "{what}: {took:?}");
+        assert!(heap <= alloc_limit(text.len()), "{what}: {heap} bytes");
+        let errors = match parse_scenario(&text) {
+            Err(e) => e.errors,
+            Ok(s) => s.validate(&Limits::default()).expect_err("refused").errors,
+        };
+        assert!(errors.iter().any(|e| e.path == path), "{what}: {errors:?}");
+    }
+}
+
 /// The generators do reach every outcome (a generator that only ever made syntax errors would
 /// test little): checked on a fixed seed.
 #[test]

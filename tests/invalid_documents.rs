@@ -526,6 +526,18 @@ fn cases() -> Vec<Case> {
             "control.schedule[0].stern_deg",
             "±90",
         ),
+        // Command filter (formation control): found by tests/fuzz_scenarios.rs, ζ = 1e62 made
+        // World::new loop forever in the filter's matrix exponential.
+        case(
+            "command filter damping beyond the cap",
+            Edit(|d| {
+                *d = serde_json::to_value(preset("paper-fig1").expect("preset paper-fig1"))
+                    .expect("a preset serializes");
+                set(d, "/control/command_filter/zeta", json!(1e62));
+            }),
+            "control.command_filter.zeta",
+            "at most 100",
+        ),
         // Structure (formation control).
         case(
             "more motion segments than the cap",

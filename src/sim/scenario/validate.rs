@@ -260,6 +260,9 @@ fn check_open_loop(c: &mut Checker, ol: &OpenLoop) {
     }
 }
 
+/// Largest damping ratio of the command filter (1 is critical damping).
+pub const MAX_FILTER_ZETA: f64 = 100.0;
+
 fn check_formation(c: &mut Checker, f: &Formation, dt_s: f64) {
     let g = &f.gains;
     let named = [
@@ -313,7 +316,15 @@ fn check_formation(c: &mut Checker, f: &Formation, dt_s: f64) {
             "ω·dt beyond 10: the filter cannot be sampled at this dt",
         );
     }
-    c.positive("control.command_filter.zeta", f.command_filter.zeta);
+    // The filter's step matrix is e^{A dt}, A = [[0, 1], [−ω², −2ζω]]; with ω·dt ≤ 10 its
+    // eigenvalues grow with ζ only. At ζ = 1e62 the norm estimate of nalgebra's scaling and
+    // squaring overflowed, its squaring loop never ended, and World::new never returned
+    // (found by tests/fuzz_scenarios.rs).
+    if c.positive("control.command_filter.zeta", f.command_filter.zeta)
+        && f.command_filter.zeta > MAX_FILTER_ZETA
+    {
+        c.err("control.command_filter.zeta", format!("must be at most {MAX_FILTER_ZETA}"));
+    }
     if let Some(t) = &f.trapped {
         c.positive("control.trapped.range_m", t.range_m);
         c.positive("control.trapped.duration_s", t.duration_s);
