@@ -61,6 +61,7 @@ use utoipa::OpenApi;
         wire::ClientMsg,
         routes::ScenarioDocument,
         routes::TrajectoryFormat,
+        routes::TrajectoryRows,
     )),
     tags(
         (name = "sessions", description = "Simulation sessions and their streams"),

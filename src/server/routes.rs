@@ -23,12 +23,20 @@ pub struct ScenarioDocument;
 
 impl utoipa::PartialSchema for ScenarioDocument {
     fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        // The shape only: the ranges (dt_s in (0, 1], ...) are the validator's, so a document
+        // that fits this schema may still be refused with 422 and the path of each problem.
         utoipa::openapi::ObjectBuilder::new()
             .description(Some(
                 "A scenario document: `name`, `duration_s`, `dt_s`, `record_every_s`, \
                  `realtime_factor`, `vehicles`, `control`, ... (README, \"Scenario documents\"). \
-                 Unknown fields are refused.",
+                 Unknown fields are refused; values out of range are refused with 422.",
             ))
+            .required("name")
+            .required("duration_s")
+            .required("dt_s")
+            .required("vehicles")
+            .required("control")
+            .examples(preset("remus-turn").and_then(|s| serde_json::to_value(s).ok()))
             .into()
     }
 }
@@ -100,10 +108,15 @@ pub struct ListParams {
     /// Only sessions with this status.
     pub status: Option<SessionStatus>,
     /// Page size (default 50, at most 1000).
+    #[param(minimum = 1, maximum = 1000)]
     pub limit: Option<usize>,
-    /// Sessions to skip (default 0).
+    /// Sessions to skip (default 0, at most 10⁹).
+    #[param(minimum = 0, maximum = 1_000_000_000)]
     pub offset: Option<usize>,
 }
+
+/// Largest `offset` of the session list (as documented in the OpenAPI document).
+const MAX_OFFSET: usize = 1_000_000_000;
 
 /// List sessions, oldest first, a page at a time.
 #[utoipa::path(get, path = "/api/v1/sessions", tag = "sessions", params(ListParams),
@@ -120,6 +133,12 @@ pub async fn list_sessions(
         return Err(ApiError::BadRequest(format!("limit must be in 1..=1000, got {limit}")));
     }
     let offset = q.offset.unwrap_or(0);
+    // The documented bound (serde alone refuses only offsets beyond usize::MAX).
+    if offset > MAX_OFFSET {
+        return Err(ApiError::BadRequest(format!(
+            "offset must be at most {MAX_OFFSET}, got {offset}"
+        )));
+    }
     let all: Vec<_> = state
         .engine
         .list()
@@ -229,6 +248,16 @@ pub enum TrajectoryFormat {
     Json,
 }
 
+/// The trajectory as JSON (`format=json`), as `shoal run --out FILE.json` writes it.
+#[derive(ToSchema)]
+#[allow(dead_code)] // reason: documents the body that `Trajectory::write_json` writes
+pub struct TrajectoryRows {
+    /// Column names, in the CSV's order.
+    pub columns: Vec<String>,
+    /// One row per recorded frame and vehicle, in column order; a non-finite value is null.
+    pub rows: Vec<Vec<Option<f64>>>,
+}
+
 /// Query of the trajectory download.
 #[derive(Debug, Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
@@ -242,7 +271,8 @@ pub struct TrajectoryParams {
 #[utoipa::path(get, path = "/api/v1/sessions/{id}/trajectory", tag = "sessions",
     params(("id" = String, Path, description = "Session id (UUID)"), TrajectoryParams),
     responses(
-        (status = 200, description = "CSV (`text/csv`), or with `format=json` `{\"columns\": [...], \"rows\": [[...]]}` (`application/json`)", content_type = "text/csv", body = String),
+        (status = 200, description = "CSV (`text/csv`), or with `format=json` `{\"columns\": [...], \"rows\": [[...]]}` (`application/json`)",
+            content((String = "text/csv"), (TrajectoryRows = "application/json"))),
         (status = 400, description = "Bad format", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
     ))]
