@@ -217,6 +217,44 @@ fn cases() -> Vec<Case> {
             "divergence.max_speed",
             "unknown field `max_speed`",
         ),
+        // Keys that are not plain names are quoted in paths (found by tests/fuzz_scenarios.rs:
+        // an empty key at the root was reported at `(root)`, naming no field).
+        case(
+            "empty key at the root",
+            Edit(|d| set(d, "/", json!(1))),
+            "[\"\"]",
+            "unknown field ``",
+        ),
+        case(
+            "key `?` at the root",
+            Edit(|d| set(d, "/?", json!(1))),
+            "[\"?\"]",
+            "unknown field `?`",
+        ),
+        case(
+            "key with a dot in a vehicle",
+            Edit(|d| set(d, "/vehicles/0/a.b", json!(1))),
+            "vehicles[0][\"a.b\"]",
+            "unknown field `a.b`",
+        ),
+        case(
+            "parameter name with a dot",
+            Edit(|d| set(d, "/vehicles/0/params/x.y", json!(1))),
+            "vehicles[0].params[\"x.y\"]",
+            "unknown parameter",
+        ),
+        case(
+            "empty key in control",
+            Edit(|d| set(d, "/control/", json!(1))),
+            "control[\"\"]",
+            "unknown field ``",
+        ),
+        case(
+            "key holding control characters in control",
+            Edit(|d| set(d, "/control/\u{1}x\u{1}y", json!(1))),
+            "control[\"\\u0001x\\u0001y\"]",
+            "unknown field `\u{1}x\u{1}y`",
+        ),
         // Control kind.
         case(
             "unknown control kind",
@@ -487,6 +525,31 @@ fn cases() -> Vec<Case> {
             Edit(|d| set(d, "/control/schedule/0/stern_deg", json!(-91))),
             "control.schedule[0].stern_deg",
             "±90",
+        ),
+        // Command filter (formation control): found by tests/fuzz_scenarios.rs, ζ = 1e62 made
+        // World::new loop forever in the filter's matrix exponential.
+        case(
+            "command filter damping beyond the cap",
+            Edit(|d| {
+                *d = serde_json::to_value(preset("paper-fig1").expect("preset paper-fig1"))
+                    .expect("a preset serializes");
+                set(d, "/control/command_filter/zeta", json!(1e62));
+            }),
+            "control.command_filter.zeta",
+            "at most 100",
+        ),
+        // Structure (formation control).
+        case(
+            "more motion segments than the cap",
+            Edit(|d| {
+                *d = serde_json::to_value(preset("paper-fig1").expect("preset paper-fig1"))
+                    .expect("a preset serializes");
+                let segments: Vec<Value> =
+                    (0..1001).map(|i| json!({"from_s": f64::from(i), "speed_mps": 3.0})).collect();
+                set(d, "/structure/motion", Value::Array(segments));
+            }),
+            "structure.motion",
+            "at most 1000 segments",
         ),
     ]
 }

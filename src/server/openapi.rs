@@ -63,6 +63,7 @@ use utoipa::OpenApi;
         wire::ClientMsg,
         routes::ScenarioDocument,
         routes::TrajectoryFormat,
+        routes::TrajectoryRows,
     )),
     tags(
         (name = "sessions", description = "Simulation sessions and their streams"),

@@ -2,7 +2,7 @@
 
 use super::{FieldError, Scenario, ScenarioError};
 use crate::sim::control::formation::GainSchedule;
-use crate::sim::control::{Control, Formation, OpenLoop};
+use crate::sim::control::{Control, Formation, OpenLoop, push_key};
 use crate::sim::model::PlantKind;
 use crate::sim::model::{ParamError, VEHICLE_PRESETS, VehicleModel, VehicleParams};
 use crate::sim::world::{Obstacle, Structure};
@@ -184,7 +184,7 @@ fn check_vehicle(c: &mut Checker, i: usize, v: &super::VehicleSpec) {
             // Serializes the whole parameter set: once per vehicle, not once per override.
             let known = VehicleParams::names();
             for (name, value) in &v.params {
-                let path = format!("{base}.params.{name}");
+                let path = param_path(&base, name);
                 if !known.iter().any(|n| n == name) {
                     c.err(path, format!("unknown parameter of model `{}`", v.model));
                     overrides_ok = false;
@@ -196,7 +196,7 @@ fn check_vehicle(c: &mut Checker, i: usize, v: &super::VehicleSpec) {
                 match preset.with_overrides(&v.params) {
                     Err(
                         ref e @ (ParamError::Unknown(ref name) | ParamError::NotOptional(ref name)),
-                    ) => c.err(format!("{base}.params.{name}"), e.to_string()),
+                    ) => c.err(param_path(&base, name), e.to_string()),
                     Err(e) => c.err(format!("{base}.params"), e.to_string()),
                     Ok(params) => {
                         if let Err(crate::sim::model::ModelError::Param { name, reason }) =
@@ -225,6 +225,14 @@ fn check_vehicle(c: &mut Checker, i: usize, v: &super::VehicleSpec) {
     c.finite3(&format!("{base}.initial.rates_dps"), &init.rates_dps);
 }
 
+/// The path of parameter `name` of the vehicle at `base`; a name that is not a plain key is
+/// quoted, as the parser's paths quote it.
+fn param_path(base: &str, name: &str) -> String {
+    let mut path = format!("{base}.params");
+    push_key(&mut path, name);
+    path
+}
+
 fn check_open_loop(c: &mut Checker, ol: &OpenLoop) {
     if ol.schedule.is_empty() {
         c.err("control.schedule", "must have at least one entry");
@@ -251,6 +259,9 @@ fn check_open_loop(c: &mut Checker, ol: &OpenLoop) {
         }
     }
 }
+
+/// Largest damping ratio of the command filter (1 is critical damping).
+pub const MAX_FILTER_ZETA: f64 = 100.0;
 
 fn check_formation(c: &mut Checker, f: &Formation, dt_s: f64) {
     let g = &f.gains;
@@ -305,12 +316,26 @@ fn check_formation(c: &mut Checker, f: &Formation, dt_s: f64) {
             "ω·dt beyond 10: the filter cannot be sampled at this dt",
         );
     }
-    c.positive("control.command_filter.zeta", f.command_filter.zeta);
+    // The filter's step matrix is e^{A dt}, A = [[0, 1], [−ω², −2ζω]]; with ω·dt ≤ 10 its
+    // eigenvalues grow with ζ only. At ζ = 1e62 the norm estimate of nalgebra's scaling and
+    // squaring overflowed, its squaring loop never ended, and World::new never returned
+    // (found by tests/fuzz_scenarios.rs).
+    if c.positive("control.command_filter.zeta", f.command_filter.zeta)
+        && f.command_filter.zeta > MAX_FILTER_ZETA
+    {
+        c.err("control.command_filter.zeta", format!("must be at most {MAX_FILTER_ZETA}"));
+    }
     if let Some(t) = &f.trapped {
         c.positive("control.trapped.range_m", t.range_m);
         c.positive("control.trapped.duration_s", t.duration_s);
     }
 }
+
+/// Most motion segments a structure may have. A run keeps convergence counters per vehicle
+/// and segment, and the summary reports a reconvergence time for each, so memory grows with
+/// vehicles × segments: without a cap, a 1.8 MB document (128 vehicles, 30 813 segments) grew
+/// the heap by 136 MB while its world was built and stepped (found by tests/fuzz_scenarios.rs).
+pub const MAX_MOTION_SEGMENTS: usize = 1000;
 
 fn check_structure(c: &mut Checker, s: &Structure, n_vehicles: usize) {
     if s.leaders_m.len() != n_vehicles {
@@ -327,6 +352,13 @@ fn check_structure(c: &mut Checker, s: &Structure, n_vehicles: usize) {
     }
     if s.motion.is_empty() {
         c.err("structure.motion", "must have at least one segment");
+    }
+    if s.motion.len() > MAX_MOTION_SEGMENTS {
+        c.err(
+            "structure.motion",
+            format!("at most {MAX_MOTION_SEGMENTS} segments, got {}", s.motion.len()),
+        );
+        return;
     }
     for (k, m) in s.motion.iter().enumerate() {
         let p = format!("structure.motion[{k}]");
