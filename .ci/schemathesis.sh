@@ -39,7 +39,9 @@ PORT="${SHOAL_SCHEMATHESIS_PORT:-$(python3 -c 'import socket; s=socket.socket();
 rm -rf "$OUT"
 mkdir -p "$OUT"
 LOG="$OUT/server.log"
-"$BIN" serve --bind "127.0.0.1:$PORT" --workers 1 >"$LOG" 2>&1 &
+# Over a fresh SQLite store, as deployed (the store is part of what is tested).
+DATA="$(mktemp -d)"
+"$BIN" serve --bind "127.0.0.1:$PORT" --workers 1 --data-dir "$DATA" >"$LOG" 2>&1 &
 SERVER=$!
 stop_server() {
   if kill -0 "$SERVER" 2>/dev/null; then
