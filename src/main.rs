@@ -74,6 +74,17 @@ enum Command {
         /// Sessions that may wait for a slot; beyond, submissions get 429.
         #[arg(long, default_value_t = shoal::engine::EngineConfig::default().max_queued)]
         max_queued: usize,
+        /// Token file: turns authentication on (README, "Team access"). Without it (and
+        /// without SHOAL_AUTH_TOKENS_TEXT, the file's text) no route needs a token.
+        #[arg(long, env = "SHOAL_AUTH_TOKENS", value_name = "FILE")]
+        auth_tokens: Option<PathBuf>,
+        /// Allow this origin cross-origin requests (CORS) and WebSockets (repeatable, e.g.
+        /// `https://ops.example.org`). Default: none, CORS off.
+        #[arg(long = "cors-origin", value_name = "ORIGIN")]
+        cors_origins: Vec<String>,
+        /// Serve /metrics on this address (no token) instead of the main one.
+        #[arg(long, value_name = "ADDR")]
+        metrics_bind: Option<std::net::SocketAddr>,
     },
 }
 
@@ -144,10 +155,16 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             workers,
             max_running,
             max_queued,
+            auth_tokens,
+            cors_origins,
+            metrics_bind,
         } => {
             let mut config = shoal::server::ServerConfig {
                 bind,
                 data_dir: (!ephemeral).then_some(data_dir),
+                auth_tokens: load_tokens(auth_tokens.as_deref())?,
+                cors_origins,
+                metrics_bind,
                 ..Default::default()
             };
             config.engine.retain_runs = retain_runs;
@@ -182,6 +199,27 @@ fn serve(
     config.engine.max_queued = max_queued;
     serve_blocking(config).with_context(|| format!("cannot serve on {bind}"))?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The token file of `--auth-tokens` / `SHOAL_AUTH_TOKENS`, or the text of
+/// `SHOAL_AUTH_TOKENS_TEXT`; `None`: auth off.
+fn load_tokens(path: Option<&Path>) -> Result<Option<std::sync::Arc<shoal::server::auth::Tokens>>> {
+    use shoal::server::auth::Tokens;
+    let (text, origin) = match (path, std::env::var("SHOAL_AUTH_TOKENS_TEXT")) {
+        (Some(p), _) => (
+            std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
+            p.display().to_string(),
+        ),
+        (None, Ok(text)) => (text, "SHOAL_AUTH_TOKENS_TEXT".to_string()),
+        (None, Err(_)) => return Ok(None),
+    };
+    let tokens = Tokens::parse(&text).map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
+    let users: Vec<String> = tokens
+        .users()
+        .map(|u| if u.admin { format!("{} (admin)", u.name) } else { u.name.clone() })
+        .collect();
+    eprintln!("shoal: authentication on; users: {}", users.join(", "));
+    Ok(Some(std::sync::Arc::new(tokens)))
 }
 
 fn named_preset(name: &str) -> Result<Scenario> {

@@ -16,16 +16,24 @@ const el = {
   cancel: $('cancel'), csv: $('csv'), refresh: $('refresh'), sessions: $('sessions'),
   view: $('view'), legend: $('legend'), follow: $('follow'), sonar: $('sonar'), fit: $('fit'), png: $('png'),
   cmpA: $('cmp-a'), cmpB: $('cmp-b'), compare: $('compare'), compareExit: $('compare-exit'),
-  charts: $('charts'), chartLegend: $('chart-legend'),
+  charts: $('charts'), chartLegend: $('chart-legend'), token: $('token'),
 };
 
 // ---------------------------------------------------------------- REST helpers
 
+// With `serve --auth-tokens`, the page sends the token typed in the header's field (kept in
+// localStorage) as `Authorization: Bearer`; streams get a single-use ticket instead.
+const TOKEN_KEY = 'shoal-token';
+let token = localStorage.getItem(TOKEN_KEY) ?? '';
+
+const authHeaders = (h = {}) => (token ? { ...h, authorization: `Bearer ${token}` } : h);
+
 async function api(path, opts = {}) {
   const res = await fetch(API + path, {
     ...opts,
-    headers: opts.body ? { 'content-type': 'application/json' } : undefined,
+    headers: authHeaders(opts.body ? { 'content-type': 'application/json' } : {}),
   });
+  if (res.status === 401) setStatus('This server needs a token: enter yours in the Token field.');
   const text = await res.text();
   let body = null;
   try { body = text ? JSON.parse(text) : null; } catch { body = { detail: text }; }
@@ -33,6 +41,41 @@ async function api(path, opts = {}) {
 }
 
 function setStatus(text) { el.status.textContent = text; }
+
+/** The stream's URL; with a token, with a ticket from POST /stream-tickets (a browser's
+ *  WebSocket cannot send headers). */
+async function streamUrl(id, query) {
+  const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
+  let url = `${proto}//${location.host}${API}/sessions/${id}/stream?${query}`;
+  if (token) {
+    const r = await api('/stream-tickets', { method: 'POST' });
+    if (r.ok) url += `&ticket=${encodeURIComponent(r.body.ticket)}`;
+  }
+  return url;
+}
+
+el.token.value = token;
+el.token.addEventListener('change', () => {
+  token = el.token.value.trim();
+  if (token) localStorage.setItem(TOKEN_KEY, token); else localStorage.removeItem(TOKEN_KEY);
+  loadPresets();
+  refreshSessions();
+});
+
+// Downloads (`<a download>`) cannot send the token: fetch them with it instead.
+document.addEventListener('click', async (ev) => {
+  const a = ev.target.closest?.('a[download]');
+  if (!token || !a || !a.getAttribute('href')?.startsWith(API)) return;
+  ev.preventDefault();
+  const res = await fetch(a.getAttribute('href'), { headers: authHeaders() });
+  if (!res.ok) { setStatus(`download: ${res.status}`); return; }
+  const url = URL.createObjectURL(await res.blob());
+  const tmp = document.createElement('a');
+  tmp.href = url;
+  tmp.download = a.getAttribute('download') || 'download';
+  tmp.click();
+  setTimeout(() => URL.revokeObjectURL(url), 1000);
+});
 
 function showProblem(problem, status) {
   el.errors.className = 'errors';
@@ -245,7 +288,7 @@ function closeStream() {
   if (state.ws) { state.ws.onclose = null; state.ws.onmessage = null; state.ws.close(); state.ws = null; }
 }
 
-function openStream(id, scenario) {
+async function openStream(id, scenario) {
   closeStream();
   leaveCompareUi();
   Object.assign(state, {
@@ -253,8 +296,9 @@ function openStream(id, scenario) {
     run: null, runs: [], rtf: null, pace: [], mode: 'live',
   });
   const every = Math.max(1, Math.floor(Number(el.every.value) || 1));
-  const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
-  const ws = new WebSocket(`${proto}//${location.host}${API}/sessions/${id}/stream?every=${every}`);
+  const url = await streamUrl(id, `every=${every}`);
+  if (state.id !== id || state.ws) return; // another stream was opened meanwhile
+  const ws = new WebSocket(url);
   state.ws = ws;
   el.csv.href = `${API}/sessions/${id}/trajectory?format=csv`;
   el.csv.setAttribute('download', `${scenario?.name ?? 'session'}-${id.slice(0, 8)}.csv`);
@@ -363,7 +407,7 @@ async function compare(idA, idB) {
   el.compare.disabled = true;
   setStatus('Loading the two runs…');
   try {
-    const [a, b] = await Promise.all([loadRun(api, idA, 'A'), loadRun(api, idB, 'B')]);
+    const [a, b] = await Promise.all([loadRun(api, idA, 'A', streamUrl), loadRun(api, idB, 'B', streamUrl)]);
     Object.assign(state, { mode: 'compare', runs: [a, b], run: null, hello: null, id: null });
     el.follow.checked = false;
     setCharts([a, b], false);

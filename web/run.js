@@ -291,8 +291,9 @@ export function decodeBinaryFrame(buf) {
 /**
  * Loads an ended session into a Run: GET /sessions/{id} and /scenario, then its stream
  * replayed with binary frames, every k-th recorded frame so that at most ~MAX_SAMPLES arrive.
+ * `streamUrl(id, query)` gives the stream's URL (with a ticket when the page has a token).
  */
-export async function loadRun(api, id, tag) {
+export async function loadRun(api, id, tag, streamUrl) {
   const info = await api(`/sessions/${id}`);
   if (!info.ok) throw new Error(`session ${id.slice(0, 8)}: ${info.body?.detail ?? info.status}`);
   const s = info.body;
@@ -301,9 +302,9 @@ export async function loadRun(api, id, tag) {
   run.status = s.status;
   if (s.summary?.lambda_per_s) run.lambda = s.summary.lambda_per_s;
   const every = Math.max(1, Math.ceil((s.progress?.frames_recorded ?? 0) / MAX_SAMPLES));
-  const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
+  const url = await streamUrl(id, `encoding=binary&every=${every}`);
   await new Promise((resolve, reject) => {
-    const ws = new WebSocket(`${proto}//${location.host}/api/v1/sessions/${id}/stream?encoding=binary&every=${every}`);
+    const ws = new WebSocket(url);
     ws.binaryType = 'arraybuffer';
     let ended = false;
     ws.onmessage = (ev) => {

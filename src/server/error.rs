@@ -22,6 +22,12 @@ pub enum ApiError {
     /// A well-formed document that is not a valid scenario (each problem with its path).
     #[error("invalid scenario: {0}")]
     InvalidScenario(ScenarioError),
+    /// No valid bearer token (or stream ticket) with auth on.
+    #[error("{0}")]
+    Unauthorized(String),
+    /// Refused whoever asks (a WebSocket from an origin not allowed).
+    #[error("{0}")]
+    Forbidden(String),
     /// No such resource.
     #[error("{0}")]
     NotFound(String),
@@ -42,6 +48,9 @@ pub enum ApiError {
         /// Seconds to wait (`Retry-After`).
         retry_after_s: u64,
     },
+    /// A per-user limit refused the submission (a scenario larger than the user may run).
+    #[error("{0}")]
+    QuotaExceeded(String),
     /// The server is shutting down or not ready.
     #[error("{0}")]
     Unavailable(String),
@@ -56,10 +65,12 @@ impl ApiError {
         match self {
             Self::BadRequest(_) => StatusCode::BAD_REQUEST,
             Self::InvalidScenario(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            Self::Unauthorized(_) => StatusCode::UNAUTHORIZED,
+            Self::Forbidden(_) => StatusCode::FORBIDDEN,
             Self::NotFound(_) => StatusCode::NOT_FOUND,
             Self::Conflict(_) => StatusCode::CONFLICT,
             Self::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
-            Self::TooManyRequests { .. } => StatusCode::TOO_MANY_REQUESTS,
+            Self::TooManyRequests { .. } | Self::QuotaExceeded(_) => StatusCode::TOO_MANY_REQUESTS,
             Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
@@ -69,10 +80,13 @@ impl ApiError {
         match self {
             Self::BadRequest(_) => "bad-request",
             Self::InvalidScenario(_) => "invalid-scenario",
+            Self::Unauthorized(_) => "unauthorized",
+            Self::Forbidden(_) => "forbidden",
             Self::NotFound(_) => "not-found",
             Self::Conflict(_) => "conflict",
             Self::PayloadTooLarge { .. } => "payload-too-large",
             Self::TooManyRequests { .. } => "too-many-requests",
+            Self::QuotaExceeded(_) => "quota-exceeded",
             Self::Unavailable(_) => "unavailable",
             Self::Internal(_) => "internal",
         }
@@ -121,6 +135,12 @@ impl IntoResponse for ApiError {
         let mut response = problem_response(&self.problem());
         if let Self::TooManyRequests { retry_after_s, .. } = &self {
             response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(*retry_after_s));
+        }
+        if let Self::Unauthorized(_) = &self {
+            response.headers_mut().insert(
+                header::WWW_AUTHENTICATE,
+                HeaderValue::from_static("Bearer realm=\"shoal\""),
+            );
         }
         response
     }
@@ -193,6 +213,8 @@ pub async fn problem_details(request: Request, next: Next) -> Response {
     .unwrap_or_else(|| {
         let kind = match status {
             StatusCode::NOT_FOUND => "not-found",
+            StatusCode::UNAUTHORIZED => "unauthorized",
+            StatusCode::FORBIDDEN => "forbidden",
             StatusCode::METHOD_NOT_ALLOWED => "method-not-allowed",
             StatusCode::PAYLOAD_TOO_LARGE => "payload-too-large",
             StatusCode::REQUEST_TIMEOUT => "timeout",

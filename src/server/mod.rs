@@ -1,10 +1,13 @@
 //! The HTTP and WebSocket service over the engine (axum + tower-http). `app(state)` builds the
 //! router (tests drive it directly); `serve` binds and runs it until a shutdown signal.
 //!
-//! Layers, outermost first: request id (set, then echoed in `x-request-id`), tracing, metrics,
-//! problem details (every error leaves as `application/problem+json`), panic catching; and on
-//! the REST routes only (not the stream), a request timeout.
+//! Layers, outermost first: request id (set, then echoed in `x-request-id`), tracing, CORS
+//! (only with `cors_origins`), metrics, problem details (every error leaves as
+//! `application/problem+json`), panic catching; on the REST routes only (not the stream), a
+//! request timeout; and with auth on, on every route but health, readiness and the dashboard's
+//! files, the bearer check (`auth::require`).
 
+pub mod auth;
 mod error;
 mod extract;
 mod metrics;
@@ -20,7 +23,7 @@ pub use openapi::{ApiDoc, openapi_json};
 use crate::engine::{Engine, EngineConfig};
 use axum::Router;
 use axum::extract::DefaultBodyLimit;
-use axum::http::{HeaderName, StatusCode, header};
+use axum::http::{HeaderName, HeaderValue, Method, StatusCode, header};
 use axum::response::IntoResponse;
 use axum::routing::{get, post};
 use std::future::Future;
@@ -31,6 +34,7 @@ use std::time::Duration;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
@@ -52,6 +56,13 @@ pub struct ServerConfig {
     pub shutdown_grace: Duration,
     /// Directory of the SQLite store (`shoal.db`); `None`: sessions live in memory only.
     pub data_dir: Option<std::path::PathBuf>,
+    /// Bearer tokens (`--auth-tokens`); `None`: no authentication, every caller sees all.
+    pub auth_tokens: Option<Arc<auth::Tokens>>,
+    /// Origins allowed cross-origin requests (CORS) and WebSockets; empty: CORS off, and a
+    /// WebSocket whose `Origin` is not the server's own is refused.
+    pub cors_origins: Vec<String>,
+    /// Serve `/metrics` on this address instead of the main one.
+    pub metrics_bind: Option<SocketAddr>,
 }
 
 impl Default for ServerConfig {
@@ -64,6 +75,9 @@ impl Default for ServerConfig {
             default_max_lag: 1000,
             shutdown_grace: Duration::from_secs(5),
             data_dir: None,
+            auth_tokens: None,
+            cors_origins: Vec::new(),
+            metrics_bind: None,
         }
     }
 }
@@ -79,13 +93,17 @@ pub struct AppState {
     pub metrics: Arc<ServerMetrics>,
     /// Becomes `true` when the server begins to shut down; streams close on it.
     pub shutdown: Arc<watch::Sender<bool>>,
+    /// Tokens and stream tickets; `None` with auth off.
+    pub auth: Option<Arc<auth::Auth>>,
 }
 
 impl AppState {
     /// State over a running engine.
     pub fn new(engine: Engine, config: ServerConfig) -> Self {
+        let auth = config.auth_tokens.clone().map(|t| Arc::new(auth::Auth::new(t)));
         Self {
             engine,
+            auth,
             config: Arc::new(config),
             metrics: Arc::new(ServerMetrics::default()),
             shutdown: Arc::new(watch::Sender::new(false)),
@@ -98,10 +116,14 @@ impl AppState {
     }
 }
 
-/// The whole router.
+/// The whole router. With auth on, every route but `/healthz`, `/readyz` and the dashboard's
+/// files passes `auth::require`.
 pub fn app(state: AppState) -> Router {
     let x_request_id = HeaderName::from_static("x-request-id");
-    let rest = Router::new()
+    let require = axum::middleware::from_fn_with_state(state.clone(), auth::require);
+    let timeout =
+        TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, state.config.request_timeout);
+    let mut rest = Router::new()
         .route("/api/v1/sessions", post(routes::create_session).get(routes::list_sessions))
         .route("/api/v1/sessions/{id}", get(routes::get_session).delete(routes::delete_session))
         .route("/api/v1/sessions/{id}/scenario", get(routes::get_session_scenario))
@@ -110,34 +132,76 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/sessions/{id}/pause", post(routes::pause_session))
         .route("/api/v1/sessions/{id}/resume", post(routes::resume_session))
         .route("/api/v1/sessions/{id}/trajectory", get(routes::get_trajectory))
+        .route("/api/v1/stream-tickets", post(routes::create_stream_ticket))
         .route("/api/v1/presets", get(routes::list_presets))
         .route("/api/v1/presets/{name}", get(routes::get_preset))
         .route("/api/v1/scenarios/validate", post(routes::validate_scenario))
-        .route("/api/v1/openapi.json", get(openapi_handler))
+        .route("/api/v1/openapi.json", get(openapi_handler));
+    if state.config.metrics_bind.is_none() {
+        rest = rest.route("/metrics", get(routes::metrics));
+    }
+    let rest = rest.route_layer(require.clone()).layer(timeout.clone());
+    let ops = Router::new()
         .route("/healthz", get(routes::healthz))
         .route("/readyz", get(routes::readyz))
-        .route("/metrics", get(routes::metrics))
-        .layer(TimeoutLayer::with_status_code(
-            StatusCode::REQUEST_TIMEOUT,
-            state.config.request_timeout,
-        ));
-    let streams = Router::new().route("/api/v1/sessions/{id}/stream", get(ws::stream));
+        .layer(timeout);
+    let streams =
+        Router::new().route("/api/v1/sessions/{id}/stream", get(ws::stream)).route_layer(require);
     let dashboard = Router::new()
         .route("/", get(static_files::index))
         .route("/web/{*path}", get(static_files::file))
         .route("/static/{*path}", get(static_files::file));
-    rest.merge(streams)
+    let router = rest
+        .merge(ops)
+        .merge(streams)
         .merge(dashboard)
         .fallback(routes::not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(state.config.body_limit_bytes))
         .layer(CatchPanicLayer::new())
         .layer(axum::middleware::from_fn(error::problem_details))
-        .layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))
-        .layer(TraceLayer::new_for_http())
+        .layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track));
+    let router = match cors_layer(&state.config.cors_origins) {
+        Some(cors) => router.layer(cors),
+        None => router,
+    };
+    router
+        // Spans name the method and path only: never headers, never the query (a stream
+        // ticket travels in it).
+        .layer(TraceLayer::new_for_http().make_span_with(|r: &axum::extract::Request| {
+            let id = r.headers().get("x-request-id").and_then(|v| v.to_str().ok()).unwrap_or("");
+            let path = r.uri().path();
+            tracing::info_span!("request", method = %r.method(), path, request_id = %id)
+        }))
         .layer(PropagateRequestIdLayer::new(x_request_id.clone()))
         .layer(SetRequestIdLayer::new(x_request_id, MakeRequestUuid))
         .with_state(state)
+}
+
+/// CORS for the allowed origins; `None` (no CORS headers at all) when there are none.
+fn cors_layer(origins: &[String]) -> Option<CorsLayer> {
+    if origins.is_empty() {
+        return None;
+    }
+    let origins: Vec<HeaderValue> =
+        origins.iter().filter_map(|o| HeaderValue::from_str(o).ok()).collect();
+    Some(
+        CorsLayer::new()
+            .allow_origin(AllowOrigin::list(origins))
+            .allow_methods([Method::GET, Method::POST, Method::DELETE])
+            .allow_headers([header::AUTHORIZATION, header::CONTENT_TYPE])
+            .expose_headers([
+                header::LOCATION,
+                header::RETRY_AFTER,
+                HeaderName::from_static("x-request-id"),
+            ])
+            .max_age(Duration::from_secs(600)),
+    )
+}
+
+/// The router of the separate metrics listener (`--metrics-bind`): `/metrics` only, no token.
+pub fn metrics_app(state: AppState) -> Router {
+    Router::new().route("/metrics", get(routes::metrics)).with_state(state)
 }
 
 async fn openapi_handler() -> impl IntoResponse {
@@ -151,6 +215,7 @@ async fn method_not_allowed() -> impl IntoResponse {
 /// A server bound to its address, not yet running.
 pub struct Server {
     listener: TcpListener,
+    metrics_listener: Option<TcpListener>,
     state: AppState,
 }
 
@@ -158,6 +223,10 @@ impl Server {
     /// Starts the engine and binds `config.bind` (port 0 picks a free port).
     pub async fn bind(config: ServerConfig) -> std::io::Result<Self> {
         let listener = TcpListener::bind(config.bind).await?;
+        let metrics_listener = match config.metrics_bind {
+            Some(addr) => Some(TcpListener::bind(addr).await?),
+            None => None,
+        };
         let engine = match &config.data_dir {
             None => Engine::start(config.engine.clone()),
             Some(dir) => {
@@ -172,12 +241,17 @@ impl Server {
                 .map_err(std::io::Error::other)?
             }
         };
-        Ok(Self { listener, state: AppState::new(engine, config) })
+        Ok(Self { listener, metrics_listener, state: AppState::new(engine, config) })
     }
 
     /// The bound address.
     pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
         self.listener.local_addr()
+    }
+
+    /// The bound address of the metrics listener, if `metrics_bind` was set.
+    pub fn metrics_addr(&self) -> Option<SocketAddr> {
+        self.metrics_listener.as_ref().and_then(|l| l.local_addr().ok())
     }
 
     /// The shared state (engine, metrics).
@@ -193,8 +267,16 @@ impl Server {
         self,
         signal: impl Future<Output = ()> + Send + 'static,
     ) -> std::io::Result<()> {
-        let Self { listener, state } = self;
+        let Self { listener, metrics_listener, state } = self;
         let app = app(state.clone());
+        let metrics_server = metrics_listener.map(|l| {
+            let router = metrics_app(state.clone());
+            tokio::spawn(async move {
+                if let Err(e) = axum::serve(l, router).await {
+                    tracing::error!("metrics listener failed: {e}");
+                }
+            })
+        });
         let (done_tx, done_rx) = tokio::sync::oneshot::channel::<()>();
         let st = state.clone();
         let grace = state.config.shutdown_grace;
@@ -226,6 +308,9 @@ impl Server {
             && tokio::time::Instant::now() < deadline
         {
             tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        if let Some(m) = metrics_server {
+            m.abort();
         }
         let engine = state.engine.clone();
         let _ = tokio::task::spawn_blocking(move || engine.shutdown()).await;
@@ -264,6 +349,9 @@ pub fn serve_blocking(config: ServerConfig) -> std::io::Result<()> {
         let addr = server.local_addr()?;
         tracing::info!(%addr, workers = server.state().engine.config().workers, "listening");
         eprintln!("shoal: listening on http://{addr}");
+        if let Some(m) = server.metrics_addr() {
+            eprintln!("shoal: metrics on http://{m}/metrics");
+        }
         server.run(shutdown_signal()).await
     })
 }

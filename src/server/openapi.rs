@@ -30,6 +30,7 @@ use utoipa::OpenApi;
         routes::delete_session,
         routes::get_trajectory,
         ws::stream,
+        routes::create_stream_ticket,
         routes::list_presets,
         routes::get_preset,
         routes::validate_scenario,
@@ -63,7 +64,10 @@ use utoipa::OpenApi;
         wire::ClientMsg,
         routes::ScenarioDocument,
         routes::TrajectoryFormat,
+        routes::StreamTicket,
     )),
+    modifiers(&BearerAuth),
+    security((), ("bearer" = [])),
     tags(
         (name = "sessions", description = "Simulation sessions and their streams"),
         (name = "presets", description = "Built-in scenarios"),
@@ -72,6 +76,29 @@ use utoipa::OpenApi;
     )
 )]
 pub struct ApiDoc;
+
+/// The bearer scheme of `serve --auth-tokens` (README, "Team access"). Security is optional
+/// (`{}` or `bearer`) at the document level: without the flag no route needs a token.
+struct BearerAuth;
+
+impl utoipa::Modify for BearerAuth {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "bearer",
+            SecurityScheme::Http(
+                HttpBuilder::new()
+                    .scheme(HttpAuthScheme::Bearer)
+                    .description(Some(
+                        "With `serve --auth-tokens`: `Authorization: Bearer TOKEN` on every \
+                         route but /healthz and /readyz (the stream also takes `?ticket=`).",
+                    ))
+                    .build(),
+            ),
+        );
+    }
+}
 
 /// The document as pretty JSON with a final newline (the committed file's exact bytes).
 pub fn openapi_json() -> String {

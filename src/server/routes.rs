@@ -2,6 +2,7 @@
 //! answer with a `wire` type or an `ApiError`.
 
 use super::AppState;
+use super::auth::{Caller, TICKET_TTL};
 use super::error::ApiError;
 use super::extract::{ApiQuery, Body, SessionId, truncate};
 use crate::engine::{Session, SessionStatus};
@@ -78,14 +79,18 @@ fn info(session: &Session, with_summary: bool) -> SessionInfo {
     ))]
 pub async fn create_session(
     State(state): State<AppState>,
+    caller: Caller,
     Body(body): Body,
 ) -> Result<Response, ApiError> {
     let engine = state.engine.clone();
     let session = blocking(move || -> Result<Arc<Session>, ApiError> {
         let scenario = parse_body(&body)?;
+        check_scenario_limits(&caller, &scenario)?;
         // parse_body checked the body is UTF-8.
         let document: Arc<str> = String::from_utf8_lossy(&body).into();
-        Ok(engine.submit(scenario, document, None)?)
+        let _counting = state.auth.as_ref().map(|a| a.admission.lock());
+        check_session_limits(&engine, &caller)?;
+        Ok(engine.submit(scenario, document, caller.owner())?)
     })
     .await??;
     let info = info(&session, false);
@@ -115,6 +120,7 @@ pub struct ListParams {
     ))]
 pub async fn list_sessions(
     State(state): State<AppState>,
+    caller: Caller,
     ApiQuery(q): ApiQuery<ListParams>,
 ) -> Result<Json<SessionPage>, ApiError> {
     let limit = q.limit.unwrap_or(50);
@@ -126,6 +132,7 @@ pub async fn list_sessions(
         .engine
         .list()
         .into_iter()
+        .filter(|s| caller.may_access(s.owner.as_deref()))
         .filter(|s| q.status.is_none_or(|st| s.status() == st))
         .collect();
     let total = all.len();
@@ -136,8 +143,78 @@ pub async fn list_sessions(
     Ok(Json(SessionPage { sessions, total, offset, limit, next_offset }))
 }
 
-fn find(state: &AppState, id: &uuid::Uuid) -> Result<Arc<Session>, ApiError> {
-    state.engine.get(id).ok_or_else(|| ApiError::NotFound(format!("no session `{id}`")))
+/// A session the caller may see; another user's is "not found", like one that does not exist.
+fn find(state: &AppState, caller: &Caller, id: &uuid::Uuid) -> Result<Arc<Session>, ApiError> {
+    state
+        .engine
+        .get(id)
+        .filter(|s| caller.may_access(s.owner.as_deref()))
+        .ok_or_else(|| ApiError::NotFound(format!("no session `{id}`")))
+}
+
+/// The caller's per-user caps on one scenario (vehicles, steps).
+fn check_scenario_limits(caller: &Caller, scenario: &Scenario) -> Result<(), ApiError> {
+    let limits = caller.limits();
+    if let Some(max) = limits.max_vehicles
+        && scenario.vehicles.len() > max
+    {
+        return Err(ApiError::QuotaExceeded(format!(
+            "the scenario has {} vehicles; you may run at most {max}",
+            scenario.vehicles.len()
+        )));
+    }
+    if let Some(max) = limits.max_steps
+        && scenario.n_steps() > max
+    {
+        return Err(ApiError::QuotaExceeded(format!(
+            "the scenario takes {} steps; you may run at most {max}",
+            scenario.n_steps()
+        )));
+    }
+    Ok(())
+}
+
+/// The caller's per-user caps on sessions at once (queued or running; queued).
+fn check_session_limits(engine: &crate::engine::Engine, caller: &Caller) -> Result<(), ApiError> {
+    let limits = caller.limits();
+    let Some(user) = caller.owner() else { return Ok(()) };
+    if limits.max_active.is_none() && limits.max_queued.is_none() {
+        return Ok(());
+    }
+    let (mut active, mut queued) = (0usize, 0usize);
+    for s in engine.list() {
+        if s.owner.as_deref() != Some(user.as_str()) {
+            continue;
+        }
+        match s.status() {
+            SessionStatus::Queued => {
+                active += 1;
+                queued += 1;
+            }
+            SessionStatus::Running => active += 1,
+            _ => {}
+        }
+    }
+    if let Some(max) = limits.max_active
+        && active >= max
+    {
+        return Err(ApiError::TooManyRequests {
+            detail: format!(
+                "you have {active} sessions queued or running, the most allowed ({max}); \
+                 wait for one to end or cancel one"
+            ),
+            retry_after_s: 5,
+        });
+    }
+    if let Some(max) = limits.max_queued
+        && queued >= max
+    {
+        return Err(ApiError::TooManyRequests {
+            detail: format!("you have {queued} sessions queued, the most allowed ({max})"),
+            retry_after_s: 5,
+        });
+    }
+    Ok(())
 }
 
 /// A session: status, progress, timings, and the summary once it has ended.
@@ -149,9 +226,10 @@ fn find(state: &AppState, id: &uuid::Uuid) -> Result<Arc<Session>, ApiError> {
     ))]
 pub async fn get_session(
     State(state): State<AppState>,
+    caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Json<SessionInfo>, ApiError> {
-    let session = find(&state, &id)?;
+    let session = find(&state, &caller, &id)?;
     Ok(Json(info(&session, true)))
 }
 
@@ -164,9 +242,10 @@ pub async fn get_session(
     ))]
 pub async fn get_session_scenario(
     State(state): State<AppState>,
+    caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Response, ApiError> {
-    let session = find(&state, &id)?;
+    let session = find(&state, &caller, &id)?;
     let document = bytes::Bytes::from(session.document.as_bytes().to_vec());
     Ok(([(header::CONTENT_TYPE, "application/json")], document).into_response())
 }
@@ -180,8 +259,10 @@ pub async fn get_session_scenario(
     ))]
 pub async fn cancel_session(
     State(state): State<AppState>,
+    caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Json<SessionInfo>, ApiError> {
+    find(&state, &caller, &id)?;
     let engine = state.engine.clone();
     let session = blocking(move || engine.cancel(&id, "cancelled by a client"))
         .await?
@@ -203,12 +284,21 @@ pub async fn cancel_session(
     ))]
 pub async fn rerun_session(
     State(state): State<AppState>,
+    caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Json<SessionInfo>, ApiError> {
+    let old = find(&state, &caller, &id)?;
+    check_scenario_limits(&caller, &old.scenario)?;
     let engine = state.engine.clone();
-    let session = blocking(move || engine.rerun(&id))
-        .await?
-        .map_err(|e| ApiError::rerun(e, &id.to_string()))?;
+    let auth = state.auth.clone();
+    let session = blocking(move || {
+        let _counting = auth.as_ref().map(|a| a.admission.lock());
+        if old.status().is_final() {
+            check_session_limits(&engine, &caller)?;
+        }
+        engine.rerun(&id).map_err(|e| ApiError::rerun(e, &id.to_string()))
+    })
+    .await??;
     Ok(Json(info(&session, false)))
 }
 
@@ -222,8 +312,10 @@ pub async fn rerun_session(
     ))]
 pub async fn pause_session(
     State(state): State<AppState>,
+    caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Json<SessionInfo>, ApiError> {
+    find(&state, &caller, &id)?;
     let session = state.engine.pause(&id).map_err(|e| ApiError::control(e, &id.to_string()))?;
     Ok(Json(info(&session, false)))
 }
@@ -238,8 +330,10 @@ pub async fn pause_session(
     ))]
 pub async fn resume_session(
     State(state): State<AppState>,
+    caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Json<SessionInfo>, ApiError> {
+    find(&state, &caller, &id)?;
     let session = state.engine.resume(&id).map_err(|e| ApiError::control(e, &id.to_string()))?;
     Ok(Json(info(&session, false)))
 }
@@ -253,8 +347,10 @@ pub async fn resume_session(
     ))]
 pub async fn delete_session(
     State(state): State<AppState>,
+    caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<StatusCode, ApiError> {
+    find(&state, &caller, &id)?;
     let engine = state.engine.clone();
     blocking(move || engine.delete(&id))
         .await?
@@ -292,10 +388,11 @@ pub struct TrajectoryParams {
     ))]
 pub async fn get_trajectory(
     State(state): State<AppState>,
+    caller: Caller,
     SessionId(id): SessionId,
     ApiQuery(q): ApiQuery<TrajectoryParams>,
 ) -> Result<Response, ApiError> {
-    let session = find(&state, &id)?;
+    let session = find(&state, &caller, &id)?;
     let format = q.format.unwrap_or_default();
     let engine = state.engine.clone();
     let bytes = blocking(move || {
@@ -382,14 +479,14 @@ pub async fn validate_scenario(
 }
 
 /// Liveness: the process answers.
-#[utoipa::path(get, path = "/healthz", tag = "operations",
+#[utoipa::path(get, path = "/healthz", tag = "operations", security(()),
     responses((status = 200, description = "Alive", body = Health)))]
 pub async fn healthz() -> Json<Health> {
     Json(Health { status: "ok".into() })
 }
 
 /// Readiness: accepting sessions (workers alive, not shutting down).
-#[utoipa::path(get, path = "/readyz", tag = "operations",
+#[utoipa::path(get, path = "/readyz", tag = "operations", security(()),
     responses(
         (status = 200, description = "Ready", body = Health),
         (status = 503, description = "Not ready", body = Problem, content_type = "application/problem+json"),
@@ -407,6 +504,34 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<Health>, ApiEr
 pub async fn metrics(State(state): State<AppState>) -> Response {
     let text = state.metrics.render(&state.engine);
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], text).into_response()
+}
+
+/// A stream ticket: lets a browser, which cannot set headers on a WebSocket, open one stream.
+#[derive(Debug, serde::Serialize, ToSchema)]
+pub struct StreamTicket {
+    /// Pass as `?ticket=` on `GET /api/v1/sessions/{id}/stream`; good for one connection.
+    pub ticket: String,
+    /// Seconds the ticket stays valid.
+    pub expires_in_s: u64,
+}
+
+/// Issue a short-lived, single-use ticket for the stream route (auth on only).
+#[utoipa::path(post, path = "/api/v1/stream-tickets", tag = "sessions",
+    responses(
+        (status = 201, description = "A ticket for one stream of the caller's sessions", body = StreamTicket),
+        (status = 401, description = "No valid bearer token", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Authentication is off: streams need no ticket", body = Problem, content_type = "application/problem+json"),
+    ))]
+pub async fn create_stream_ticket(
+    State(state): State<AppState>,
+    caller: Caller,
+) -> Result<Response, ApiError> {
+    let (Some(auth), Some(user)) = (&state.auth, caller.0) else {
+        return Err(ApiError::NotFound("authentication is off: streams need no ticket".into()));
+    };
+    let ticket = auth.issue_ticket(user);
+    let body = StreamTicket { ticket, expires_in_s: TICKET_TTL.as_secs() };
+    Ok((StatusCode::CREATED, Json(body)).into_response())
 }
 
 /// Anything else: 404 problem.

@@ -5,6 +5,7 @@
 //! is told with a `gap`; the simulation never waits for a client.
 
 use super::AppState;
+use super::auth::Caller;
 use super::error::ApiError;
 use super::extract::{ApiQuery, SessionId};
 use crate::engine::{ControlError, Engine, Entry, FrameLog, Session};
@@ -14,6 +15,7 @@ use axum::extract::ws::{
     CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade,
     rejection::WebSocketUpgradeRejection,
 };
+use axum::http::{HeaderMap, header};
 use axum::response::Response;
 use futures_util::stream::{SplitSink, SplitStream};
 use futures_util::{SinkExt, StreamExt};
@@ -44,6 +46,9 @@ pub struct StreamParams {
     /// Recorded frames a client may fall behind the live session before frames are skipped
     /// (default 1000; at least 1).
     pub max_lag: Option<u64>,
+    /// With auth on and no `Authorization` header: a ticket from `POST /api/v1/stream-tickets`.
+    #[expect(dead_code, reason = "`auth::require` reads it from the raw query")]
+    pub ticket: Option<String>,
 }
 
 /// Stream a session over a WebSocket (see api/README.md for the messages).
@@ -52,16 +57,24 @@ pub struct StreamParams {
     responses(
         (status = 101, description = "Switching to the WebSocket protocol; messages in api/README.md"),
         (status = 400, description = "Not a WebSocket upgrade, or bad query", body = wire::Problem, content_type = "application/problem+json"),
+        (status = 401, description = "Auth on, and no valid token or ticket", body = wire::Problem, content_type = "application/problem+json"),
+        (status = 403, description = "`Origin` neither the server's own nor allowed by `--cors-origin`", body = wire::Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such session", body = wire::Problem, content_type = "application/problem+json"),
     ))]
 pub async fn stream(
     State(state): State<AppState>,
+    caller: Caller,
+    headers: HeaderMap,
     SessionId(id): SessionId,
     ApiQuery(q): ApiQuery<StreamParams>,
     upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
-    let session =
-        state.engine.get(&id).ok_or_else(|| ApiError::NotFound(format!("no session `{id}`")))?;
+    check_origin(&headers, &state.config.cors_origins)?;
+    let session = state
+        .engine
+        .get(&id)
+        .filter(|s| caller.may_access(s.owner.as_deref()))
+        .ok_or_else(|| ApiError::NotFound(format!("no session `{id}`")))?;
     let every = q.every.unwrap_or(1);
     if every == 0 {
         return Err(ApiError::BadRequest("every must be at least 1".into()));
@@ -95,6 +108,28 @@ pub async fn stream(
         run_stream(socket, &state, session, log, params).await;
         state.metrics.ws_clients.fetch_sub(1, Ordering::Relaxed);
     }))
+}
+
+/// A browser's WebSocket carries `Origin`: it must be the server's own (`Host`) or one of the
+/// allowed origins. A client that sends none (not a browser) passes.
+fn check_origin(headers: &HeaderMap, allowed: &[String]) -> Result<(), ApiError> {
+    let Some(origin) = headers.get(header::ORIGIN) else { return Ok(()) };
+    let origin = origin.to_str().unwrap_or("");
+    if allowed.iter().any(|a| a == origin) {
+        return Ok(());
+    }
+    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok());
+    let own = origin
+        .strip_prefix("http://")
+        .or_else(|| origin.strip_prefix("https://"))
+        .is_some_and(|authority| Some(authority) == host);
+    if own {
+        return Ok(());
+    }
+    Err(ApiError::Forbidden(format!(
+        "WebSocket from origin `{}` refused; allow it with --cors-origin",
+        super::extract::truncate(origin)
+    )))
 }
 
 #[derive(Debug, Clone, Copy)]
