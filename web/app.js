@@ -58,7 +58,7 @@ el.token.value = token;
 el.token.addEventListener('change', () => {
   token = el.token.value.trim();
   if (token) localStorage.setItem(TOKEN_KEY, token); else localStorage.removeItem(TOKEN_KEY);
-  loadPresets();
+  loadPresets().then(ready);
   refreshSessions();
 });
 
@@ -135,7 +135,7 @@ let presets = [];
 
 async function loadPresets() {
   const r = await api('/presets');
-  if (!r.ok) { setStatus('Could not list presets'); return; }
+  if (!r.ok) { if (r.status !== 401) setStatus('Could not list presets'); return false; }
   presets = r.body.presets;
   el.preset.replaceChildren();
   for (const p of presets) {
@@ -547,6 +547,7 @@ el.compareExit.addEventListener('click', exitCompare);
 
 view.fitAt(ned([45, 15, 15])); // where the paper presets start
 requestAnimationFrame(loop);
-loadPresets().then(() => setStatus('Ready: pick a preset or edit the scenario, then Start.'));
+const ready = (ok) => { if (ok !== false) setStatus('Ready: pick a preset or edit the scenario, then Start.'); };
+loadPresets().then(ready);
 refreshSessions();
 setInterval(() => { if (!state.ws || state.ended) refreshSessions(); }, 10000);

@@ -186,12 +186,14 @@ impl Tokens {
     }
 }
 
+/// Issued stream tickets: digest → (user, expiry).
+type Tickets = HashMap<[u8; 32], (Arc<User>, Instant)>;
+
 /// Authentication state of a server with auth on.
 #[derive(Debug)]
 pub struct Auth {
     tokens: Arc<Tokens>,
-    /// Stream tickets: digest → (user, expiry).
-    tickets: Mutex<HashMap<[u8; 32], (Arc<User>, Instant)>>,
+    tickets: Mutex<Tickets>,
     /// Held while a submission is counted against its user's limits and admitted.
     pub(crate) admission: Mutex<()>,
 }

@@ -140,7 +140,7 @@ pub fn app(state: AppState) -> Router {
     if state.config.metrics_bind.is_none() {
         rest = rest.route("/metrics", get(routes::metrics));
     }
-    let rest = rest.route_layer(require.clone()).layer(timeout.clone());
+    let rest = rest.route_layer(require.clone()).layer(timeout);
     let ops = Router::new()
         .route("/healthz", get(routes::healthz))
         .route("/readyz", get(routes::readyz))
