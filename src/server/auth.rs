@@ -194,14 +194,15 @@ type Tickets = HashMap<[u8; 32], (Arc<User>, Instant)>;
 pub struct Auth {
     tokens: Arc<Tokens>,
     tickets: Mutex<Tickets>,
-    /// Held while a submission is counted against its user's limits and admitted.
-    pub(crate) admission: Mutex<()>,
+    /// Per user with session limits: held while a submission is counted and admitted, so
+    /// that two at once cannot both pass the count.
+    gates: Mutex<HashMap<String, Arc<Mutex<()>>>>,
 }
 
 impl Auth {
     /// Auth over loaded tokens.
     pub fn new(tokens: Arc<Tokens>) -> Self {
-        Self { tokens, tickets: Mutex::new(HashMap::new()), admission: Mutex::new(()) }
+        Self { tokens, tickets: Mutex::new(HashMap::new()), gates: Mutex::new(HashMap::new()) }
     }
 
     /// Issues a single-use ticket for `user`, valid for [`TICKET_TTL`].
@@ -213,6 +214,16 @@ impl Auth {
         tickets.retain(|_, (_, exp)| *exp > now);
         tickets.insert(digest(ticket.as_bytes()), (user, now + TICKET_TTL));
         ticket
+    }
+
+    /// The admission gate of `caller`: `None` when they have no limit on sessions at once.
+    pub fn gate(&self, caller: &Caller) -> Option<Arc<Mutex<()>>> {
+        let user = caller.0.as_ref()?;
+        if user.limits.max_active.is_none() && user.limits.max_queued.is_none() {
+            return None;
+        }
+        let mut gates = self.gates.lock().unwrap_or_else(|e| e.into_inner());
+        Some(gates.entry(user.name.clone()).or_default().clone())
     }
 
     /// Spends a ticket: its user if it exists and has not expired (it is removed either way).

@@ -88,7 +88,8 @@ pub async fn create_session(
         check_scenario_limits(&caller, &scenario)?;
         // parse_body checked the body is UTF-8.
         let document: Arc<str> = String::from_utf8_lossy(&body).into();
-        let _counting = state.auth.as_ref().map(|a| a.admission.lock());
+        let gate = state.auth.as_ref().and_then(|a| a.gate(&caller));
+        let _counting = gate.as_ref().map(|g| g.lock());
         check_session_limits(&engine, &caller)?;
         Ok(engine.submit(scenario, document, caller.owner())?)
     })
@@ -292,7 +293,8 @@ pub async fn rerun_session(
     let engine = state.engine.clone();
     let auth = state.auth.clone();
     let session = blocking(move || {
-        let _counting = auth.as_ref().map(|a| a.admission.lock());
+        let gate = auth.as_ref().and_then(|a| a.gate(&caller));
+        let _counting = gate.as_ref().map(|g| g.lock());
         if old.status().is_final() {
             check_session_limits(&engine, &caller)?;
         }
