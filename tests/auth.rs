@@ -387,3 +387,24 @@ async fn metrics_can_move_to_their_own_listener() {
     assert_eq!(r.status(), 404);
     s.stop().await;
 }
+
+#[tokio::test]
+async fn a_users_queued_sessions_are_capped() {
+    let s = TestServer::start(|c| {
+        c.engine.max_running = 1;
+        c.auth_tokens = Some(Arc::new(
+            Tokens::parse("q q-0123456789abcdef max_queued=1\nana ana-0123456789abcdef").unwrap(),
+        ));
+    })
+    .await;
+    let q = "q-0123456789abcdef";
+    s.submit(q, &turn(1, true)).await; // takes the one running slot
+    s.submit(q, &turn(1, true)).await; // waits
+    let r = s.call("post", "/api/v1/sessions", Some(q), Some(&turn(1, true))).await;
+    assert_eq!(r.headers()["retry-after"], "5");
+    let body = assert_problem(r, 429, "too-many-requests").await;
+    assert!(body["detail"].as_str().unwrap().contains("1 sessions queued"), "{body}");
+    // Another user may still queue.
+    s.submit(ANA, &turn(1, true)).await;
+    s.stop().await;
+}
