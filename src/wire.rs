@@ -3,7 +3,7 @@
 //! place that serializes frames for clients; `api/README.md` documents each message.
 
 use crate::engine::{SessionStatus, SessionView};
-use crate::sim::world::{Event, Frame, Summary, VehicleFrame};
+use crate::sim::world::{Event, FormationFrame, Frame, Summary, VehicleFrame};
 use serde::{Deserialize, Serialize};
 use std::time::SystemTime;
 use utoipa::ToSchema;
@@ -394,7 +394,7 @@ pub const BINARY_VERSION: u16 = 1;
 /// Bytes of the binary header.
 pub const BINARY_HEADER_BYTES: usize = 24;
 /// Number of f32 per vehicle after its flags (state 12, actuators 3, formation 19).
-pub const BINARY_F32_PER_VEHICLE: usize = 34;
+pub const BINARY_F32_PER_VEHICLE: usize = 12 + 3 + FormationFrame::N_QUANTITIES;
 /// Bytes per vehicle: flags u32, 34 f32, detected mask u64.
 pub const BINARY_VEHICLE_BYTES: usize = 4 + 4 * BINARY_F32_PER_VEHICLE + 8;
 
@@ -464,28 +464,8 @@ pub fn encode_frame_binary(frame: &Frame) -> Vec<u8> {
         put(v.command.stern_rad);
         put(v.command.rudder_rad);
         let formation = match f {
-            Some(f) => [
-                f.leader_m[0],
-                f.leader_m[1],
-                f.leader_m[2],
-                f.leader_u_mps,
-                f.leader_theta_rad,
-                f.leader_psi_rad,
-                f.u_l_mps,
-                f.theta_l_rad,
-                f.psi_l_rad,
-                f.u_d_mps,
-                f.r_e_m,
-                f.range_error_m,
-                f.u_le_mps,
-                f.theta_le_rad,
-                f.psi_le_rad,
-                f.e_q_radps,
-                f.e_r_radps,
-                f.v2,
-                f.clearance_m,
-            ],
-            None => [f64::NAN; 19],
+            Some(f) => f.quantities(),
+            None => [f64::NAN; FormationFrame::N_QUANTITIES],
         };
         formation.into_iter().for_each(&mut put);
         out.extend_from_slice(&f.map_or(0, |f| f.detected_mask).to_le_bytes());

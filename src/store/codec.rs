@@ -22,7 +22,7 @@ const MAGIC: &[u8; 8] = b"SHOALTR1";
 const ZSTD_LEVEL: i32 = 3;
 
 /// f64 values stored per vehicle-frame: 12 states, 3 commands, 19 formation quantities.
-const F64_FIELDS: usize = 12 + 3 + 19;
+const F64_FIELDS: usize = 12 + 3 + FormationFrame::N_QUANTITIES;
 
 /// Flag bits of the per-vehicle-frame flag byte.
 const HAS_FORMATION: u8 = 1 << 0;
@@ -51,28 +51,7 @@ fn f64_fields(vf: &VehicleFrame) -> [f64; F64_FIELDS] {
     out[13] = vf.command.stern_rad;
     out[14] = vf.command.rudder_rad;
     if let Some(f) = &vf.formation {
-        let rest = [
-            f.leader_m[0],
-            f.leader_m[1],
-            f.leader_m[2],
-            f.leader_u_mps,
-            f.leader_theta_rad,
-            f.leader_psi_rad,
-            f.u_l_mps,
-            f.theta_l_rad,
-            f.psi_l_rad,
-            f.u_d_mps,
-            f.r_e_m,
-            f.range_error_m,
-            f.u_le_mps,
-            f.theta_le_rad,
-            f.psi_le_rad,
-            f.e_q_radps,
-            f.e_r_radps,
-            f.v2,
-            f.clearance_m,
-        ];
-        out[15..].copy_from_slice(&rest);
+        out[15..].copy_from_slice(&f.quantities());
     }
     out
 }
@@ -98,27 +77,9 @@ fn flags(vf: &VehicleFrame) -> u8 {
 }
 
 fn vehicle_frame(x: &[f64; F64_FIELDS], flags: u8, mask: u64) -> VehicleFrame {
-    let formation = (flags & HAS_FORMATION != 0).then(|| FormationFrame {
-        leader_m: [x[15], x[16], x[17]],
-        leader_u_mps: x[18],
-        leader_theta_rad: x[19],
-        leader_psi_rad: x[20],
-        u_l_mps: x[21],
-        theta_l_rad: x[22],
-        psi_l_rad: x[23],
-        u_d_mps: x[24],
-        r_e_m: x[25],
-        range_error_m: x[26],
-        u_le_mps: x[27],
-        theta_le_rad: x[28],
-        psi_le_rad: x[29],
-        e_q_radps: x[30],
-        e_r_radps: x[31],
-        v2: x[32],
-        clearance_m: x[33],
-        detected_mask: mask,
-        u_d_clamped: flags & CLAMPED != 0,
-        trapped: flags & TRAPPED != 0,
+    let formation = (flags & HAS_FORMATION != 0).then(|| {
+        let q = x[15..].try_into().expect("F64_FIELDS = 15 + FormationFrame::N_QUANTITIES");
+        FormationFrame::from_quantities(q, mask, flags & CLAMPED != 0, flags & TRAPPED != 0)
     });
     VehicleFrame {
         state: VehicleState {

@@ -81,6 +81,68 @@ pub struct FormationFrame {
     pub trapped: bool,
 }
 
+impl FormationFrame {
+    /// Number of real-valued quantities, [`Self::quantities`]' length.
+    pub const N_QUANTITIES: usize = 19;
+
+    /// The real-valued quantities in declaration order (`leader_m` … `clearance_m`), the order
+    /// the binary stream frames and the stored trajectories use.
+    pub fn quantities(&self) -> [f64; Self::N_QUANTITIES] {
+        [
+            self.leader_m[0],
+            self.leader_m[1],
+            self.leader_m[2],
+            self.leader_u_mps,
+            self.leader_theta_rad,
+            self.leader_psi_rad,
+            self.u_l_mps,
+            self.theta_l_rad,
+            self.psi_l_rad,
+            self.u_d_mps,
+            self.r_e_m,
+            self.range_error_m,
+            self.u_le_mps,
+            self.theta_le_rad,
+            self.psi_le_rad,
+            self.e_q_radps,
+            self.e_r_radps,
+            self.v2,
+            self.clearance_m,
+        ]
+    }
+
+    /// The inverse of [`Self::quantities`], with the fields that are not real numbers.
+    pub fn from_quantities(
+        q: &[f64; Self::N_QUANTITIES],
+        detected_mask: u64,
+        u_d_clamped: bool,
+        trapped: bool,
+    ) -> Self {
+        Self {
+            leader_m: [q[0], q[1], q[2]],
+            leader_u_mps: q[3],
+            leader_theta_rad: q[4],
+            leader_psi_rad: q[5],
+            u_l_mps: q[6],
+            theta_l_rad: q[7],
+            psi_l_rad: q[8],
+            u_d_mps: q[9],
+            r_e_m: q[10],
+            range_error_m: q[11],
+            u_le_mps: q[12],
+            theta_le_rad: q[13],
+            psi_le_rad: q[14],
+            e_q_radps: q[15],
+            e_r_radps: q[16],
+            v2: q[17],
+            clearance_m: q[18],
+            detected_mask,
+            u_d_clamped,
+            trapped,
+        }
+    }
+}
+
 /// Every vehicle at one instant.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Frame {
