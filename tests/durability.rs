@@ -237,20 +237,28 @@ async fn queued_sessions_run_after_a_crash_and_retention_drops_the_oldest_runs()
     }
     server.kill_9();
 
-    let server = Served::start(&dir, &["--max-running", "1", "--retain-runs", "2"]);
+    // Restarted with the default retention: the running one is interrupted, the queued ones run.
+    let server = Served::start(&dir, &["--max-running", "1"]);
     assert_eq!(server.session(&long).await["status"], "interrupted");
     for id in &queued {
         server.wait_status(id, "completed").await;
     }
-    // Three ended runs, two kept: the oldest (the interrupted one) went when the second
-    // queued run ended. Running and queued sessions are never evicted.
+    server.stop();
+
+    // Restarted keeping at most 2 ended runs: the next run to end evicts the oldest two (the
+    // interrupted one, then the first queued one). Retention runs when a session ends.
+    let server = Served::start(&dir, &["--max-running", "1", "--retain-runs", "2"]);
+    let newest = server.submit(&short).await;
+    server.wait_status(&newest, "completed").await;
     let deadline = Instant::now() + Duration::from_secs(10);
-    while server.get(&format!("/api/v1/sessions/{long}")).await.status() != 404 {
-        assert!(Instant::now() < deadline, "the oldest run was not evicted");
-        tokio::time::sleep(Duration::from_millis(50)).await;
+    for gone in [&long, &queued[0]] {
+        while server.get(&format!("/api/v1/sessions/{gone}")).await.status() != 404 {
+            assert!(Instant::now() < deadline, "the oldest runs were not evicted");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
     }
-    for id in &queued {
-        assert_eq!(server.get(&format!("/api/v1/sessions/{id}/trajectory")).await.status(), 200);
+    for kept in [&queued[1], &newest] {
+        assert_eq!(server.get(&format!("/api/v1/sessions/{kept}/trajectory")).await.status(), 200);
     }
     server.stop();
 }
