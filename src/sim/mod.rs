@@ -7,4 +7,5 @@
 pub mod control;
 pub mod model;
 pub mod scenario;
+pub mod sweep;
 pub mod world;
