@@ -1,6 +1,7 @@
 //! Shoal: formation-control simulation of underactuated torpedo AUVs.
 //!
-//! [`sim`] is the pure numerical core; [`trajectory`] turns its frames into CSV and JSON.
+//! [`sim`] is the pure numerical core; [`trajectory`] turns its frames into CSV and JSON;
+//! [`run`] and [`sweep_run`] run one scenario or a whole sweep without a server.
 //! [`engine`] runs sessions on a worker pool, [`store`] keeps them on disk (SQLite), [`server`]
 //! serves them over HTTP and WebSocket,
 //! and [`wire`] holds every message type the service sends or receives.
@@ -15,5 +16,6 @@ pub mod run;
 pub mod server;
 pub mod sim;
 pub mod store;
+pub mod sweep_run;
 pub mod trajectory;
 pub mod wire;

@@ -5,6 +5,8 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use shoal::run::run_scenario;
 use shoal::sim::scenario::{Limits, Scenario, parse_scenario, preset, preset_names};
+use shoal::sim::sweep::{Sweep, aggregate, parse_sweep};
+use shoal::sweep_run::run_sweep;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -32,6 +34,24 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
         /// Most integration steps a run may take.
+        #[arg(long, default_value_t = Limits::default().max_steps)]
+        max_steps: u64,
+    },
+    /// Run every variant of a sweep document; print the summary (counts, statistics, speed) as
+    /// JSON on stdout.
+    Sweep {
+        /// Sweep document (JSON): `base`, `vary`, `samples`, `seed` (README, "Sweeps").
+        file: PathBuf,
+        /// Write one row per variant here: `.csv` (the service's results CSV) or `.json`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Worker threads (default: the number of cores).
+        #[arg(long)]
+        workers: Option<usize>,
+        /// Most variants the sweep may have.
+        #[arg(long, default_value_t = shoal::sim::sweep::DEFAULT_MAX_VARIANTS)]
+        max_variants: u64,
+        /// Most integration steps one variant may take.
         #[arg(long, default_value_t = Limits::default().max_steps)]
         max_steps: u64,
     },
@@ -112,6 +132,25 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 _ => bail!("give either a scenario file or --preset NAME"),
             };
             run(&scenario, out.as_deref(), &Limits { max_steps, ..Limits::default() })
+        }
+        Command::Sweep { file, out, workers, max_variants, max_steps } => {
+            let text = std::fs::read_to_string(&file)
+                .with_context(|| format!("cannot read {}", file.display()))?;
+            let limits = Limits { max_steps, ..Limits::default() };
+            let sweep =
+                match parse_sweep(&text).and_then(|doc| Sweep::new(doc, &limits, max_variants)) {
+                    Ok(s) => s,
+                    Err(e) => {
+                        for fe in &e.errors {
+                            eprintln!("{}: {fe}", file.display());
+                        }
+                        return Ok(ExitCode::from(EXIT_BAD_INPUT));
+                    }
+                };
+            let workers = workers.unwrap_or_else(|| {
+                std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+            });
+            sweep_cmd(&sweep, &limits, workers, out.as_deref())
         }
         Command::Validate { file } => {
             let text = std::fs::read_to_string(&file)
@@ -292,4 +331,91 @@ fn run(scenario: &Scenario, out: Option<&Path>, limits: &Limits) -> Result<ExitC
         }
         None => Ok(ExitCode::SUCCESS),
     }
+}
+
+/// `shoal sweep`: rows are written as they arrive (in variant order), so an interrupted sweep
+/// leaves the rows it finished.
+fn sweep_cmd(
+    sweep: &Sweep,
+    limits: &Limits,
+    workers: usize,
+    out: Option<&Path>,
+) -> Result<ExitCode> {
+    use std::io::Write;
+    let json = match out.map(|p| p.extension().and_then(|e| e.to_str()).unwrap_or("")) {
+        None | Some("csv") => false,
+        Some("json") => true,
+        Some(other) => bail!("--out must end in .csv or .json, not `.{other}`"),
+    };
+    let mut writer = match out {
+        Some(path) => Some(std::io::BufWriter::new(
+            std::fs::File::create(path)
+                .with_context(|| format!("cannot create {}", path.display()))?,
+        )),
+        None => None,
+    };
+    if let Some(w) = writer.as_mut() {
+        let head = if json { "[\n".to_string() } else { sweep.csv_header() };
+        w.write_all(head.as_bytes())?;
+    }
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let bar = ProgressBar::new(sweep.total());
+        bar.set_style(
+            ProgressStyle::with_template("{bar:40} {pos}/{len} variants, {per_sec}, {eta} left")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar
+    });
+    let started = Instant::now();
+    let mut rows = Vec::with_capacity(sweep.total().min(1 << 20) as usize);
+    let mut write_error = None;
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    run_sweep(sweep, limits, workers, &stop, |row| {
+        if let Some(w) = writer.as_mut() {
+            let line = if json {
+                let sep = if row.variant + 1 < sweep.total() { ",\n" } else { "\n" };
+                format!("{}{sep}", sweep.row_json(&row))
+            } else {
+                sweep.csv_row(&row)
+            };
+            if let Err(e) = w.write_all(line.as_bytes()) {
+                write_error.get_or_insert(e);
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+        // Only the metrics are kept for the statistics (not the values or reasons).
+        rows.push(shoal::sim::sweep::VariantOutcome { values: Vec::new(), reason: None, ..row });
+    });
+    let wall_s = started.elapsed().as_secs_f64();
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    if let Some(e) = write_error {
+        bail!("cannot write {}: {e}", out.map_or("".into(), |p| p.display().to_string()));
+    }
+    if let Some(mut w) = writer {
+        if json {
+            w.write_all(b"]\n")?;
+        }
+        w.flush().with_context(|| "cannot write the results")?;
+    }
+    let agg = aggregate(sweep.metric_names(), &rows);
+    let doc = serde_json::json!({
+        "sweep": sweep.name(),
+        "variants": sweep.total(),
+        "grid_points": sweep.grid_points(),
+        "samples": sweep.samples(),
+        "workers": workers,
+        "wall_s": wall_s,
+        "variants_per_s": rows.len() as f64 / wall_s.max(1e-9),
+        "completed": agg.completed,
+        "failed": agg.failed,
+        "invalid": agg.invalid,
+        "metrics": agg.metrics,
+    });
+    println!("{}", serde_json::to_string_pretty(&doc)?);
+    Ok(ExitCode::SUCCESS)
 }

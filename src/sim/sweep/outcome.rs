@@ -258,6 +258,28 @@ impl Sweep {
     }
 }
 
+impl Sweep {
+    /// `row` as JSON with names: `{"variant", "values": {column: value}, "status",
+    /// "metrics": {name: value or null}, "reason"}` (the service's JSON results).
+    pub fn row_json(&self, row: &VariantOutcome) -> serde_json::Value {
+        let values: serde_json::Map<String, serde_json::Value> =
+            self.columns().iter().cloned().zip(row.values.iter().map(|&v| v.into())).collect();
+        let metrics: serde_json::Map<String, serde_json::Value> = self
+            .metric_names()
+            .iter()
+            .cloned()
+            .zip(row.metrics.iter().map(|m| m.map_or(serde_json::Value::Null, Into::into)))
+            .collect();
+        serde_json::json!({
+            "variant": row.variant,
+            "values": values,
+            "status": row.status.as_str(),
+            "metrics": metrics,
+            "reason": row.reason,
+        })
+    }
+}
+
 /// Quotes a CSV field when it needs it (RFC 4180).
 fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) {
