@@ -94,6 +94,9 @@ enum Command {
         /// Sessions that may wait for a slot; beyond, submissions get 429.
         #[arg(long, default_value_t = shoal::engine::EngineConfig::default().max_queued)]
         max_queued: usize,
+        /// Most variants one sweep may have; a larger sweep is refused (422).
+        #[arg(long, default_value_t = shoal::engine::EngineConfig::default().max_sweep_variants)]
+        max_sweep_variants: u64,
         /// Token file: turns authentication on (README, "Team access"). Without it (and
         /// without SHOAL_AUTH_TOKENS_TEXT, the file's text) no route needs a token.
         #[arg(long, env = "SHOAL_AUTH_TOKENS", value_name = "FILE")]
@@ -194,6 +197,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             workers,
             max_running,
             max_queued,
+            max_sweep_variants,
             auth_tokens,
             cors_origins,
             metrics_bind,
@@ -208,6 +212,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             };
             config.engine.retain_runs = retain_runs;
             config.engine.retain_bytes = retain_bytes;
+            config.engine.max_sweep_variants = max_sweep_variants;
             serve(config, workers, max_running, max_queued)
         }
     }

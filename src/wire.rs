@@ -750,3 +750,134 @@ mod tests {
         assert_eq!(v["vehicles"][0]["actuators"]["saturated"]["rudder"], false);
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Sweeps (REST)
+// ---------------------------------------------------------------------------------------------
+
+/// A sweep as the REST API shows it.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct SweepInfo {
+    /// Sweep id.
+    pub id: Uuid,
+    /// Sweep name (the base scenario's unless the document names it).
+    pub name: String,
+    /// `queued`, `running`, `completed` or `cancelled`.
+    pub status: crate::engine::SweepStatus,
+    /// Variants in all.
+    pub total: u64,
+    /// Variants with a row.
+    pub done: u64,
+    /// Rows of variants that ran to their end.
+    pub completed: u64,
+    /// Rows of variants that diverged.
+    pub failed: u64,
+    /// Rows of variants whose scenario did not validate.
+    pub invalid: u64,
+    /// Draws per grid point.
+    pub samples: u64,
+    /// Grid points.
+    pub grid_points: u64,
+    /// The varied columns, in row order.
+    pub columns: Vec<String>,
+    /// Per column: whether it is a grid axis (else a random draw).
+    pub grid_columns: Vec<bool>,
+    /// The metrics of each row, in row order.
+    pub metrics: Vec<String>,
+    /// Creation time [s since the Unix epoch].
+    pub created_at_unix_s: f64,
+    /// When its first variant started [s since the Unix epoch].
+    pub started_at_unix_s: Option<f64>,
+    /// When it ended [s since the Unix epoch].
+    pub finished_at_unix_s: Option<f64>,
+    /// Wall time from start to end, or to now while running [s].
+    pub wall_s: Option<f64>,
+    /// Links.
+    pub links: SweepLinks,
+}
+
+/// Where a sweep's parts are.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct SweepLinks {
+    /// This resource.
+    #[serde(rename = "self")]
+    pub self_: String,
+    /// The rows as CSV (`shoal sweep --out`'s file).
+    pub results_csv: String,
+    /// The rows as JSON, in completion order (`?since=` for new ones).
+    pub results: String,
+    /// Statistics, overall and per grid point.
+    pub aggregate: String,
+    /// POST: cancel.
+    pub cancel: String,
+}
+
+impl SweepInfo {
+    /// The REST view of a sweep.
+    pub fn of(job: &crate::engine::SweepJob) -> Self {
+        let v = job.view();
+        let s = &job.sweep;
+        let base = format!("/api/v1/sweeps/{}", job.id);
+        let now = unix_s(SystemTime::now());
+        Self {
+            id: job.id,
+            name: s.name().to_string(),
+            status: v.status,
+            total: s.total(),
+            done: v.done,
+            completed: v.counts[0],
+            failed: v.counts[1],
+            invalid: v.counts[2],
+            samples: s.samples(),
+            grid_points: s.grid_points(),
+            columns: s.columns().to_vec(),
+            grid_columns: s.column_is_grid(),
+            metrics: s.metric_names().to_vec(),
+            created_at_unix_s: job.created_unix_s,
+            started_at_unix_s: v.started_unix_s,
+            finished_at_unix_s: v.finished_unix_s,
+            wall_s: v.started_unix_s.map(|t| v.finished_unix_s.unwrap_or(now) - t),
+            links: SweepLinks {
+                results_csv: format!("{base}/results?format=csv"),
+                results: format!("{base}/results?format=json"),
+                aggregate: format!("{base}/aggregate"),
+                cancel: format!("{base}/cancel"),
+                self_: base,
+            },
+        }
+    }
+}
+
+/// Sweeps, newest first.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct SweepList {
+    /// The sweeps.
+    pub sweeps: Vec<SweepInfo>,
+}
+
+/// A page of result rows in completion order.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct SweepRows {
+    /// Rows: `{variant, values: {column: value}, status, metrics: {name: value|null}, reason}`.
+    #[schema(value_type = Vec<Object>)]
+    pub rows: Vec<serde_json::Value>,
+    /// Pass as `since` to get the rows after these.
+    pub next_since: u64,
+    /// Variants with a row.
+    pub done: u64,
+    /// Variants in all.
+    pub total: u64,
+    /// The sweep's status.
+    pub status: crate::engine::SweepStatus,
+}
+
+/// Statistics of a sweep's rows.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct SweepAggregates {
+    /// Over every row: counts per status and, per metric, n, mean, std, min, median, max.
+    #[schema(value_type = Object)]
+    pub overall: crate::sim::sweep::Aggregate,
+    /// The same per grid point, with the grid values there.
+    #[schema(value_type = Vec<Object>)]
+    pub grid: Vec<crate::sim::sweep::GridAggregate>,
+}

@@ -15,9 +15,11 @@ mod log;
 mod pool;
 mod session;
 mod store;
+mod sweeps;
 
 pub use log::{EndInfo, Entry, FrameLog, LogRead};
 pub use session::{Session, SessionFacts, SessionView};
+pub use sweeps::{SweepError, SweepJob, SweepStatus, SweepView};
 
 use crate::sim::scenario::{Limits, Scenario, ScenarioError};
 use crate::sim::world::{Frame, VehicleFrame, World};
@@ -114,6 +116,10 @@ pub struct EngineConfig {
     pub retain_bytes: u64,
     /// With a durable store: how often a running session's step is written. Default 1 s.
     pub progress_every: std::time::Duration,
+    /// Sweeps queued or running at once; one more is refused (`429`). Default 64.
+    pub max_live_sweeps: usize,
+    /// Most variants one sweep may have. Default 100 000.
+    pub max_sweep_variants: u64,
 }
 
 impl Default for EngineConfig {
@@ -131,6 +137,8 @@ impl Default for EngineConfig {
             retain_runs: 10_000,
             retain_bytes: 10 << 30,
             progress_every: std::time::Duration::from_secs(1),
+            max_live_sweeps: 64,
+            max_sweep_variants: crate::sim::sweep::DEFAULT_MAX_VARIANTS,
         }
     }
 }
@@ -251,6 +259,7 @@ pub(crate) struct EngineInner {
     /// Set by `begin_shutdown`: no more admissions.
     closing: AtomicBool,
     threads: Mutex<Vec<JoinHandle<()>>>,
+    sweeps: sweeps::SweepRegistry,
 }
 
 impl EngineInner {
@@ -353,6 +362,7 @@ impl Engine {
             }
         }
         tracing::info!(ended, requeued, invalid, "sessions recovered from the store");
+        engine.inner.recover_sweeps()?;
         Ok(engine)
     }
 
@@ -368,6 +378,7 @@ impl Engine {
             next_seq: AtomicU64::new(0),
             closing: AtomicBool::new(false),
             threads: Mutex::new(Vec::new()),
+            sweeps: sweeps::SweepRegistry::default(),
         });
         let mut threads = Vec::with_capacity(workers + 1);
         for i in 0..workers {
@@ -766,6 +777,37 @@ impl Engine {
         stats.sleeping = self.inner.scheduler.timer.len();
         stats.reserved_bytes = *lock(&self.inner.admission);
         stats
+    }
+
+    /// Admits a validated sweep (stored first, with a durable store); its variants run when no
+    /// session is ready. A database write: call it off the async threads.
+    pub fn submit_sweep(
+        &self,
+        sweep: crate::sim::sweep::Sweep,
+        document: Arc<str>,
+        owner: Option<String>,
+    ) -> Result<Arc<SweepJob>, SweepError> {
+        self.inner.submit_sweep(sweep, document, owner)
+    }
+
+    /// The sweep with this id.
+    pub fn sweep(&self, id: &Uuid) -> Option<Arc<SweepJob>> {
+        self.inner.sweep(id)
+    }
+
+    /// Every sweep, oldest first.
+    pub fn sweeps(&self) -> Vec<Arc<SweepJob>> {
+        self.inner.sweeps()
+    }
+
+    /// Cancels a sweep: no new variant starts; running ones stop within a chunk.
+    pub fn cancel_sweep(&self, job: &SweepJob) -> Result<(), SweepError> {
+        self.inner.cancel_sweep(job)
+    }
+
+    /// Deletes a sweep and its rows.
+    pub fn delete_sweep(&self, id: &Uuid) -> Result<(), SweepError> {
+        self.inner.delete_sweep(id)
     }
 
     /// Whether the engine accepts work (not shutting down, workers alive).

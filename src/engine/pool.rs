@@ -4,6 +4,7 @@
 
 use super::log::Pending;
 use super::session::Session;
+use super::sweeps::{SweepJob, Work};
 use super::{EngineInner, SessionStatus};
 use crate::sim::world::{SimError, World};
 use std::cmp::Ordering as CmpOrdering;
@@ -29,7 +30,17 @@ pub(crate) struct Sched {
     pub ready: VecDeque<Arc<Session>>,
     /// Running slots in use.
     pub slots_used: usize,
+    /// Sweeps with variants to hand out, taken round robin when no session is ready.
+    pub sweeps: VecDeque<Arc<SweepJob>>,
     pub shutdown: bool,
+}
+
+/// What a worker is given.
+pub(crate) enum Job {
+    /// One chunk of a session.
+    Session(Arc<Session>),
+    /// A sweep variant (lower priority: only when no session is ready).
+    Variant(Arc<SweepJob>, Work, bool),
 }
 
 pub(crate) struct Scheduler {
@@ -88,18 +99,37 @@ impl Scheduler {
         }
     }
 
-    /// The next session to step; `None` once shut down.
-    fn next_ready(&self) -> Option<Arc<Session>> {
+    /// The next thing to do: a ready session first, else a sweep variant; `None` once shut
+    /// down.
+    fn next_job(&self) -> Option<Job> {
         let mut sched = self.lock();
         loop {
             if sched.shutdown {
                 return None;
             }
             if let Some(s) = sched.ready.pop_front() {
-                return Some(s);
+                return Some(Job::Session(s));
+            }
+            if let Some((job, work, first)) = super::sweeps::next_variant(&mut sched.sweeps) {
+                return Some(Job::Variant(job, work, first));
             }
             sched = self.ready_cv.wait(sched).unwrap_or_else(|e| e.into_inner());
         }
+    }
+
+    /// Offers a sweep's variants to the workers (once: a sweep already offered is not added
+    /// again).
+    pub fn offer_sweep(&self, job: Arc<SweepJob>) {
+        let mut sched = self.lock();
+        if !sched.sweeps.iter().any(|s| Arc::ptr_eq(s, &job)) {
+            sched.sweeps.push_back(job);
+        }
+        self.ready_cv.notify_all();
+    }
+
+    /// Whether a session is waiting for a worker (a running variant then steps aside).
+    pub fn session_ready(&self) -> bool {
+        !self.lock().ready.is_empty()
     }
 
     pub fn shutdown(&self) {
@@ -264,8 +294,13 @@ fn next_record_step(step: u64, record_every: u64, n_steps: u64) -> u64 {
 /// One worker thread: step sessions until shut down.
 pub(crate) fn worker_loop(engine: &EngineInner) {
     let scheduler = &engine.scheduler;
-    while let Some(session) = scheduler.next_ready() {
-        step_session(engine, session);
+    while let Some(job) = scheduler.next_job() {
+        match job {
+            Job::Session(session) => step_session(engine, session),
+            Job::Variant(sweep, work, first) => {
+                super::sweeps::run_variant(engine, sweep, work, first)
+            }
+        }
     }
 }
 

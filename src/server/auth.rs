@@ -13,7 +13,8 @@
 //! ```
 //!
 //! Limits: `max_active` (sessions queued or running at once), `max_queued` (sessions waiting
-//! for a slot), `max_vehicles` and `max_steps` (per scenario). A user's own limits override
+//! for a slot), `max_vehicles` and `max_steps` (per scenario), `max_sweep_variants` (variants of
+//! the user's queued and running sweeps together). A user's own limits override
 //! the `*` line's; admins have none unless their line sets some. Only the SHA-256 digest of
 //! each token is kept after loading; a presented token is hashed and compared with every
 //! digest in constant time (`subtle`). Tokens are never logged.
@@ -47,6 +48,8 @@ pub struct UserLimits {
     pub max_vehicles: Option<usize>,
     /// Integration steps of one scenario.
     pub max_steps: Option<u64>,
+    /// Variants of the user's queued and running sweeps, together.
+    pub max_sweep_variants: Option<u64>,
 }
 
 impl UserLimits {
@@ -56,6 +59,7 @@ impl UserLimits {
             max_queued: self.max_queued.or(defaults.max_queued),
             max_vehicles: self.max_vehicles.or(defaults.max_vehicles),
             max_steps: self.max_steps.or(defaults.max_steps),
+            max_sweep_variants: self.max_sweep_variants.or(defaults.max_sweep_variants),
         }
     }
 
@@ -67,9 +71,11 @@ impl UserLimits {
             "max_queued" => self.max_queued = Some(n_usize),
             "max_vehicles" => self.max_vehicles = Some(n_usize),
             "max_steps" => self.max_steps = Some(n),
+            "max_sweep_variants" => self.max_sweep_variants = Some(n),
             other => {
                 return Err(format!(
-                    "unknown limit `{other}` (max_active, max_queued, max_vehicles, max_steps)"
+                    "unknown limit `{other}` (max_active, max_queued, max_vehicles, max_steps, \
+                     max_sweep_variants)"
                 ));
             }
         }
@@ -320,7 +326,7 @@ mod tests {
     fn parses_users_admin_and_limits() {
         let t = Tokens::parse(
             "# team\n* max_active=3 max_queued=1\nana aaaaaaaaaaaaaaaa admin\n\
-             ben bbbbbbbbbbbbbbbb max_vehicles=4 # comment\n",
+             ben bbbbbbbbbbbbbbbb max_vehicles=4 max_sweep_variants=500 # comment\n",
         )
         .unwrap();
         let ana = t.verify("aaaaaaaaaaaaaaaa").unwrap();
@@ -334,7 +340,8 @@ mod tests {
                 max_active: Some(3),
                 max_queued: Some(1),
                 max_vehicles: Some(4),
-                max_steps: None
+                max_steps: None,
+                max_sweep_variants: Some(500),
             }
         );
         assert!(t.verify("bbbbbbbbbbbbbbbc").is_none());

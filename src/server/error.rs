@@ -22,6 +22,9 @@ pub enum ApiError {
     /// A well-formed document that is not a valid scenario (each problem with its path).
     #[error("invalid scenario: {0}")]
     InvalidScenario(ScenarioError),
+    /// A well-formed document that is not a valid sweep (each problem with its path).
+    #[error("invalid sweep: {0}")]
+    InvalidSweep(ScenarioError),
     /// No valid bearer token (or stream ticket) with auth on.
     #[error("{0}")]
     Unauthorized(String),
@@ -64,7 +67,7 @@ impl ApiError {
     pub fn status(&self) -> StatusCode {
         match self {
             Self::BadRequest(_) => StatusCode::BAD_REQUEST,
-            Self::InvalidScenario(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            Self::InvalidScenario(_) | Self::InvalidSweep(_) => StatusCode::UNPROCESSABLE_ENTITY,
             Self::Unauthorized(_) => StatusCode::UNAUTHORIZED,
             Self::Forbidden(_) => StatusCode::FORBIDDEN,
             Self::NotFound(_) => StatusCode::NOT_FOUND,
@@ -80,6 +83,7 @@ impl ApiError {
         match self {
             Self::BadRequest(_) => "bad-request",
             Self::InvalidScenario(_) => "invalid-scenario",
+            Self::InvalidSweep(_) => "invalid-sweep",
             Self::Unauthorized(_) => "unauthorized",
             Self::Forbidden(_) => "forbidden",
             Self::NotFound(_) => "not-found",
@@ -96,8 +100,12 @@ impl ApiError {
     pub fn problem(&self) -> Problem {
         let status = self.status();
         let (detail, errors) = match self {
-            Self::InvalidScenario(e) => (
-                format!("the scenario has {} problem(s): {e}", e.errors.len()),
+            Self::InvalidScenario(e) | Self::InvalidSweep(e) => (
+                format!(
+                    "the {} has {} problem(s): {e}",
+                    if matches!(self, Self::InvalidSweep(_)) { "sweep" } else { "scenario" },
+                    e.errors.len()
+                ),
                 Some(
                     e.errors
                         .iter()
@@ -162,6 +170,19 @@ impl From<SubmitError> for ApiError {
             }
             SubmitError::ShuttingDown => Self::Unavailable(e.to_string()),
             SubmitError::Storage(_) => Self::Internal(e.to_string()),
+        }
+    }
+}
+
+impl From<crate::engine::SweepError> for ApiError {
+    fn from(e: crate::engine::SweepError) -> Self {
+        use crate::engine::SweepError as E;
+        match e {
+            E::ShuttingDown => Self::Unavailable(e.to_string()),
+            E::TooMany(_) => Self::TooManyRequests { detail: e.to_string(), retry_after_s: 60 },
+            E::NotFound => Self::NotFound(e.to_string()),
+            E::Ended => Self::Conflict(e.to_string()),
+            E::Storage(_) => Self::Internal(e.to_string()),
         }
     }
 }

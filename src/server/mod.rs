@@ -14,6 +14,7 @@ mod metrics;
 mod openapi;
 mod routes;
 pub mod static_files;
+mod sweeps;
 mod ws;
 
 pub use error::{ApiError, PROBLEM_JSON};
@@ -132,6 +133,13 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/sessions/{id}/pause", post(routes::pause_session))
         .route("/api/v1/sessions/{id}/resume", post(routes::resume_session))
         .route("/api/v1/sessions/{id}/trajectory", get(routes::get_trajectory))
+        .route("/api/v1/sweeps", post(sweeps::create_sweep).get(sweeps::list_sweeps))
+        .route("/api/v1/sweeps/{id}", get(sweeps::get_sweep).delete(sweeps::delete_sweep))
+        .route("/api/v1/sweeps/{id}/results", get(sweeps::get_results))
+        .route("/api/v1/sweeps/{id}/aggregate", get(sweeps::get_aggregate))
+        .route("/api/v1/sweeps/{id}/cancel", post(sweeps::cancel_sweep))
+        .route("/api/v1/sweeps/{id}/variants/{k}", get(sweeps::get_variant))
+        .route("/api/v1/sweeps/{id}/variants/{k}/session", post(sweeps::create_variant_session))
         .route("/api/v1/stream-tickets", post(routes::create_stream_ticket))
         .route("/api/v1/presets", get(routes::list_presets))
         .route("/api/v1/presets/{name}", get(routes::get_preset))

@@ -2,7 +2,7 @@
 //! document, committed; `tests/service.rs` fails when they differ (regenerate with
 //! `UPDATE_OPENAPI=1 cargo test --test service`).
 
-use super::{routes, ws};
+use super::{routes, sweeps, ws};
 use crate::engine::SessionStatus;
 use crate::wire;
 use utoipa::OpenApi;
@@ -30,6 +30,15 @@ use utoipa::OpenApi;
         routes::delete_session,
         routes::get_trajectory,
         ws::stream,
+        sweeps::create_sweep,
+        sweeps::list_sweeps,
+        sweeps::get_sweep,
+        sweeps::get_results,
+        sweeps::get_aggregate,
+        sweeps::cancel_sweep,
+        sweeps::delete_sweep,
+        sweeps::get_variant,
+        sweeps::create_variant_session,
         routes::create_stream_ticket,
         routes::list_presets,
         routes::get_preset,
@@ -66,11 +75,20 @@ use utoipa::OpenApi;
         routes::TrajectoryFormat,
         routes::TrajectoryRows,
         routes::StreamTicket,
+        crate::engine::SweepStatus,
+        wire::SweepInfo,
+        wire::SweepLinks,
+        wire::SweepList,
+        wire::SweepRows,
+        wire::SweepAggregates,
+        sweeps::SweepDocument,
+        sweeps::ResultsFormat,
     )),
     modifiers(&BearerAuth),
     security((), ("bearer" = [])),
     tags(
         (name = "sessions", description = "Simulation sessions and their streams"),
+        (name = "sweeps", description = "Sweeps and Monte Carlo: many variants of a scenario, one row of metrics each"),
         (name = "presets", description = "Built-in scenarios"),
         (name = "scenarios", description = "Scenario documents"),
         (name = "operations", description = "Health, readiness, metrics"),

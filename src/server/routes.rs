@@ -45,7 +45,7 @@ impl utoipa::PartialSchema for ScenarioDocument {
 impl ToSchema for ScenarioDocument {}
 
 /// Runs CPU work off the async threads.
-async fn blocking<T: Send + 'static>(
+pub(super) async fn blocking<T: Send + 'static>(
     f: impl FnOnce() -> T + Send + 'static,
 ) -> Result<T, ApiError> {
     tokio::task::spawn_blocking(f)
@@ -173,7 +173,7 @@ fn find(state: &AppState, caller: &Caller, id: &uuid::Uuid) -> Result<Arc<Sessio
 }
 
 /// The caller's per-user caps on one scenario (vehicles, steps).
-fn check_scenario_limits(caller: &Caller, scenario: &Scenario) -> Result<(), ApiError> {
+pub(super) fn check_scenario_limits(caller: &Caller, scenario: &Scenario) -> Result<(), ApiError> {
     let limits = caller.limits();
     if let Some(max) = limits.max_vehicles
         && scenario.vehicles.len() > max
@@ -195,7 +195,10 @@ fn check_scenario_limits(caller: &Caller, scenario: &Scenario) -> Result<(), Api
 }
 
 /// The caller's per-user caps on sessions at once (queued or running; queued).
-fn check_session_limits(engine: &crate::engine::Engine, caller: &Caller) -> Result<(), ApiError> {
+pub(super) fn check_session_limits(
+    engine: &crate::engine::Engine,
+    caller: &Caller,
+) -> Result<(), ApiError> {
     let limits = caller.limits();
     let Some(user) = caller.owner() else { return Ok(()) };
     if limits.max_active.is_none() && limits.max_queued.is_none() {

@@ -1,7 +1,8 @@
-//! Durable storage of sessions: what was submitted, by whom, what happened to it, and the
+//! Durable storage of sessions and sweeps: what was submitted, by whom, what happened to it, and the
 //! recorded run. The engine writes through [`RunStore`] at admission, at start, now and then
 //! while running (the step reached) and at the end (status, summary, events, trajectory), and
-//! reads it back at start-up (restart safety) and when a client opens an old run.
+//! reads it back at start-up (restart safety) and when a client opens an old run. A sweep is its
+//! document, its status and one row per finished variant.
 //!
 //! [`SqliteStore`] is the embedded implementation (one file, WAL). The trait is small so that
 //! a server-grade database can stand behind it for a multi-machine deployment.
@@ -117,6 +118,49 @@ pub struct StoredRun {
     pub events_dropped: u64,
 }
 
+/// A sweep as admitted: written before the client hears `201 Created`.
+#[derive(Debug, Clone)]
+pub struct NewSweep<'a> {
+    /// Sweep id.
+    pub id: Uuid,
+    /// Who submitted it.
+    pub owner: Option<&'a str>,
+    /// Creation time [s since the Unix epoch].
+    pub created_unix_s: f64,
+    /// The sweep document as submitted.
+    pub document: &'a str,
+}
+
+/// One stored result row of a sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredRow {
+    /// Variant number.
+    pub variant: u64,
+    /// The row as JSON (`sim::sweep::VariantOutcome`).
+    pub row_json: String,
+}
+
+/// A stored sweep with its rows, in the order they finished.
+#[derive(Debug, Clone)]
+pub struct StoredSweep {
+    /// Sweep id.
+    pub id: Uuid,
+    /// Who submitted it.
+    pub owner: Option<String>,
+    /// The sweep document as submitted.
+    pub document: String,
+    /// `queued`, `running`, `completed` or `cancelled`.
+    pub status: String,
+    /// Creation, start and end [s since the Unix epoch].
+    pub created_unix_s: f64,
+    /// Start time.
+    pub started_unix_s: Option<f64>,
+    /// End time.
+    pub finished_unix_s: Option<f64>,
+    /// The rows so far, in completion order.
+    pub rows: Vec<StoredRow>,
+}
+
 /// Durable storage of sessions. Every call blocks on I/O: call it from worker threads or
 /// `spawn_blocking`, never on the async runtime's threads. Each call is one transaction.
 pub trait RunStore: Send + Sync + std::fmt::Debug {
@@ -141,4 +185,15 @@ pub trait RunStore: Send + Sync + std::fmt::Debug {
     /// `max_bytes` of stored trajectories remain; never a queued or running one. Returns the
     /// ids deleted.
     fn enforce_retention(&self, max_runs: u64, max_bytes: u64) -> Result<Vec<Uuid>, StoreError>;
+
+    /// Records a newly admitted sweep as `queued`.
+    fn insert_sweep(&self, sweep: &NewSweep<'_>) -> Result<(), StoreError>;
+    /// Records a sweep's status (`running` sets its start, `completed`/`cancelled` its end).
+    fn mark_sweep(&self, id: &Uuid, status: &str, at_unix_s: f64) -> Result<(), StoreError>;
+    /// Appends result rows (a row already stored for its variant is kept, not duplicated).
+    fn record_sweep_rows(&self, id: &Uuid, rows: &[StoredRow]) -> Result<(), StoreError>;
+    /// Every sweep with its rows, oldest first.
+    fn load_sweeps(&self) -> Result<Vec<StoredSweep>, StoreError>;
+    /// Deletes a sweep and its rows.
+    fn delete_sweep(&self, id: &Uuid) -> Result<(), StoreError>;
 }

@@ -1,7 +1,10 @@
 //! [`RunStore`] on an embedded SQLite database (rusqlite, SQLite compiled in): one file, WAL
 //! journal, schema versions applied in order at open (`PRAGMA user_version`).
 
-use super::{NewSession, RunEnd, RunStore, StoreError, StoredRun, StoredSession};
+use super::{
+    NewSession, NewSweep, RunEnd, RunStore, StoreError, StoredRow, StoredRun, StoredSession,
+    StoredSweep,
+};
 use crate::engine::SessionStatus;
 use rusqlite::{Connection, OptionalExtension, params};
 use std::path::{Path, PathBuf};
@@ -38,6 +41,22 @@ const MIGRATIONS: &[&str] = &[
          trajectory     BLOB NOT NULL,
          events_json    TEXT NOT NULL,
          events_dropped INTEGER NOT NULL
+     );",
+    // 2: sweeps and their result rows (one per finished variant, in completion order).
+    "CREATE TABLE sweeps (
+         id              TEXT PRIMARY KEY,
+         owner           TEXT,
+         document        TEXT NOT NULL,
+         status          TEXT NOT NULL,
+         created_unix_s  REAL NOT NULL,
+         started_unix_s  REAL,
+         finished_unix_s REAL
+     );
+     CREATE TABLE sweep_rows (
+         sweep_id TEXT NOT NULL REFERENCES sweeps(id) ON DELETE CASCADE,
+         variant  INTEGER NOT NULL,
+         row_json TEXT NOT NULL,
+         PRIMARY KEY (sweep_id, variant)
      );",
 ];
 
@@ -304,6 +323,105 @@ impl RunStore for SqliteStore {
         Ok(())
     }
 
+    fn insert_sweep(&self, s: &NewSweep<'_>) -> Result<(), StoreError> {
+        self.conn().execute(
+            "INSERT INTO sweeps (id, owner, document, status, created_unix_s)
+             VALUES (?1, ?2, ?3, 'queued', ?4)",
+            params![s.id.to_string(), s.owner, s.document, s.created_unix_s],
+        )?;
+        Ok(())
+    }
+
+    fn mark_sweep(&self, id: &Uuid, status: &str, at_unix_s: f64) -> Result<(), StoreError> {
+        let id = id.to_string();
+        let conn = self.conn();
+        match status {
+            "running" => conn.execute(
+                "UPDATE sweeps SET status = ?2, started_unix_s = coalesce(started_unix_s, ?3)
+                 WHERE id = ?1",
+                params![id, status, at_unix_s],
+            )?,
+            "queued" => conn.execute(
+                "UPDATE sweeps SET status = ?2, finished_unix_s = NULL WHERE id = ?1",
+                params![id, status],
+            )?,
+            _ => conn.execute(
+                "UPDATE sweeps SET status = ?2, finished_unix_s = ?3 WHERE id = ?1",
+                params![id, status, at_unix_s],
+            )?,
+        };
+        Ok(())
+    }
+
+    fn record_sweep_rows(&self, id: &Uuid, rows: &[StoredRow]) -> Result<(), StoreError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction()?;
+        {
+            // rowid order is insertion order: the completion order, read back by load_sweeps.
+            let mut stmt = tx.prepare_cached(
+                "INSERT OR IGNORE INTO sweep_rows (sweep_id, variant, row_json) VALUES (?1, ?2, ?3)",
+            )?;
+            let id = id.to_string();
+            for r in rows {
+                stmt.execute(params![id, r.variant as i64, r.row_json])?;
+            }
+        }
+        tx.commit()?;
+        Ok(())
+    }
+
+    fn load_sweeps(&self) -> Result<Vec<StoredSweep>, StoreError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction()?;
+        let mut sweeps = Vec::new();
+        {
+            let mut stmt = tx.prepare(
+                "SELECT id, owner, document, status, created_unix_s, started_unix_s, finished_unix_s
+                 FROM sweeps ORDER BY created_unix_s, rowid",
+            )?;
+            let mut rows_stmt = tx.prepare(
+                "SELECT variant, row_json FROM sweep_rows WHERE sweep_id = ?1 ORDER BY rowid",
+            )?;
+            let heads = stmt
+                .query_map([], |r| {
+                    Ok((
+                        r.get::<_, String>(0)?,
+                        r.get::<_, Option<String>>(1)?,
+                        r.get::<_, String>(2)?,
+                        r.get::<_, String>(3)?,
+                        r.get::<_, f64>(4)?,
+                        r.get::<_, Option<f64>>(5)?,
+                        r.get::<_, Option<f64>>(6)?,
+                    ))
+                })?
+                .collect::<Result<Vec<_>, _>>()?;
+            for (id, owner, document, status, created, started, finished) in heads {
+                let rows = rows_stmt
+                    .query_map([&id], |r| {
+                        Ok(StoredRow { variant: r.get::<_, i64>(0)? as u64, row_json: r.get(1)? })
+                    })?
+                    .collect::<Result<Vec<_>, _>>()?;
+                sweeps.push(StoredSweep {
+                    id: id_of(&id)?,
+                    owner,
+                    document,
+                    status,
+                    created_unix_s: created,
+                    started_unix_s: started,
+                    finished_unix_s: finished,
+                    rows,
+                });
+            }
+        }
+        tx.commit()?;
+        Ok(sweeps)
+    }
+
+    fn delete_sweep(&self, id: &Uuid) -> Result<(), StoreError> {
+        self.conn().execute("DELETE FROM sweeps WHERE id = ?1", [id.to_string()])?;
+        Ok(())
+    }
+
     fn enforce_retention(&self, max_runs: u64, max_bytes: u64) -> Result<Vec<Uuid>, StoreError> {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
@@ -363,6 +481,36 @@ mod tests {
             n_frames: 2,
             trajectory: vec![7; bytes],
         }
+    }
+
+    #[test]
+    fn a_sweep_keeps_its_rows_once_each_in_completion_order() {
+        let (store, dir) = temp_store();
+        let id = Uuid::new_v4();
+        let doc = r#"{"base": "paper-fig1"}"#;
+        store
+            .insert_sweep(&NewSweep { id, owner: Some("ana"), created_unix_s: 1.0, document: doc })
+            .unwrap();
+        store.mark_sweep(&id, "running", 2.0).unwrap();
+        let row = |k: u64| StoredRow { variant: k, row_json: format!("{{\"v\": {k}}}") };
+        store.record_sweep_rows(&id, &[row(3), row(0)]).unwrap();
+        // A variant re-run after a crash writes its row again: kept once.
+        store.record_sweep_rows(&id, &[row(0), row(1)]).unwrap();
+        drop(store);
+        let store = SqliteStore::open_dir(&dir).unwrap();
+        let all = store.load_sweeps().unwrap();
+        assert_eq!(all.len(), 1);
+        let s = &all[0];
+        assert_eq!((s.id, s.status.as_str(), s.started_unix_s), (id, "running", Some(2.0)));
+        assert_eq!((s.owner.as_deref(), s.document.as_str()), (Some("ana"), doc));
+        assert_eq!(s.rows, [row(3), row(0), row(1)]);
+        store.mark_sweep(&id, "completed", 5.0).unwrap();
+        assert_eq!(store.load_sweeps().unwrap()[0].finished_unix_s, Some(5.0));
+        store.delete_sweep(&id).unwrap();
+        assert!(store.load_sweeps().unwrap().is_empty());
+        let n: i64 =
+            store.conn().query_row("SELECT count(*) FROM sweep_rows", [], |r| r.get(0)).unwrap();
+        assert_eq!(n, 0, "rows go with their sweep");
     }
 
     #[test]

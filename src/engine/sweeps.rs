@@ -1,0 +1,522 @@
+//! Sweeps in the service: a sweep's variants run on the same workers as sessions, at lower
+//! priority — a worker takes a variant only when no session is ready, and sets a running
+//! variant aside (its world kept) after any chunk at which a session became ready. Variants
+//! keep no frame log: each ends in one row of metrics, written to the store before it is shown.
+//!
+//! Variants are built on demand from the sweep's plan (`sim::sweep::Sweep`), so a sweep of
+//! 10 000 variants holds one base document, its rows, and a world per variant being run.
+
+use super::{EngineInner, lock};
+use crate::sim::sweep::{Sweep, VariantOutcome, VariantRun, VariantStatus};
+use crate::store::{NewSweep, StoreError, StoredRow};
+use serde::{Deserialize, Serialize};
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use uuid::Uuid;
+
+/// Where a sweep is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum SweepStatus {
+    /// Admitted; no variant started yet.
+    Queued,
+    /// Variants running.
+    Running,
+    /// Every variant has its row.
+    Completed,
+    /// Cancelled by a client (the rows so far are kept).
+    Cancelled,
+}
+
+impl SweepStatus {
+    /// The lowercase name used on the wire and in the store.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Queued => "queued",
+            Self::Running => "running",
+            Self::Completed => "completed",
+            Self::Cancelled => "cancelled",
+        }
+    }
+
+    /// Whether the sweep has ended.
+    pub fn is_final(self) -> bool {
+        matches!(self, Self::Completed | Self::Cancelled)
+    }
+
+    fn parse(s: &str) -> Option<Self> {
+        [Self::Queued, Self::Running, Self::Completed, Self::Cancelled]
+            .into_iter()
+            .find(|x| x.as_str() == s)
+    }
+}
+
+/// A variant a worker is given: a new one, or one set aside earlier.
+pub(crate) enum Work {
+    New(u64),
+    Resumed(Box<VariantRun>),
+}
+
+#[derive(Debug)]
+struct SweepState {
+    status: SweepStatus,
+    /// Rows in completion order.
+    rows: Vec<VariantOutcome>,
+    /// Bit k: variant k has its row.
+    done: Vec<u64>,
+    /// Variants below this have been handed out (or were done before a restart).
+    next: u64,
+    /// Variants handed out and not yet ended or abandoned (set-aside ones included).
+    in_flight: usize,
+    /// Variants set aside for a session, to be resumed first.
+    parked: Vec<VariantRun>,
+    counts: [u64; 3],
+    started_unix_s: Option<f64>,
+    finished_unix_s: Option<f64>,
+}
+
+impl SweepState {
+    fn is_done(&self, k: u64) -> bool {
+        self.done[(k / 64) as usize] & (1 << (k % 64)) != 0
+    }
+}
+
+/// A sweep in the engine.
+#[derive(Debug)]
+pub struct SweepJob {
+    /// Sweep id.
+    pub id: Uuid,
+    /// Who submitted it.
+    pub owner: Option<String>,
+    /// The document as submitted.
+    pub document: Arc<str>,
+    /// The validated plan.
+    pub sweep: Sweep,
+    /// Creation time [s since the Unix epoch].
+    pub created_unix_s: f64,
+    cancel: AtomicBool,
+    state: Mutex<SweepState>,
+}
+
+/// A point-in-time view of a sweep.
+#[derive(Debug, Clone)]
+pub struct SweepView {
+    /// Status.
+    pub status: SweepStatus,
+    /// Rows so far.
+    pub done: u64,
+    /// Rows per status: completed, failed, invalid.
+    pub counts: [u64; 3],
+    /// Start and end [s since the Unix epoch].
+    pub started_unix_s: Option<f64>,
+    /// End time.
+    pub finished_unix_s: Option<f64>,
+}
+
+impl SweepJob {
+    fn new(
+        id: Uuid,
+        owner: Option<String>,
+        document: Arc<str>,
+        sweep: Sweep,
+        created_unix_s: f64,
+    ) -> Self {
+        let words = sweep.total().div_ceil(64) as usize;
+        Self {
+            id,
+            owner,
+            document,
+            sweep,
+            created_unix_s,
+            cancel: AtomicBool::new(false),
+            state: Mutex::new(SweepState {
+                status: SweepStatus::Queued,
+                rows: Vec::new(),
+                done: vec![0; words],
+                next: 0,
+                in_flight: 0,
+                parked: Vec::new(),
+                counts: [0; 3],
+                started_unix_s: None,
+                finished_unix_s: None,
+            }),
+        }
+    }
+
+    /// Status and counts now.
+    pub fn view(&self) -> SweepView {
+        let st = lock(&self.state);
+        SweepView {
+            status: st.status,
+            done: st.rows.len() as u64,
+            counts: st.counts,
+            started_unix_s: st.started_unix_s,
+            finished_unix_s: st.finished_unix_s,
+        }
+    }
+
+    /// Rows `since..since + limit` in completion order.
+    pub fn rows_since(&self, since: usize, limit: usize) -> Vec<VariantOutcome> {
+        let st = lock(&self.state);
+        st.rows.iter().skip(since).take(limit).cloned().collect()
+    }
+
+    /// Every row so far, in variant order.
+    pub fn rows_by_variant(&self) -> Vec<VariantOutcome> {
+        let mut rows = lock(&self.state).rows.clone();
+        rows.sort_by_key(|r| r.variant);
+        rows
+    }
+
+    /// The next variant to work on, if any; the flag says whether it is the sweep's first.
+    fn claim(&self) -> Option<(Work, bool)> {
+        if self.cancel.load(Ordering::Relaxed) {
+            return None;
+        }
+        let mut st = lock(&self.state);
+        if st.status.is_final() {
+            return None;
+        }
+        let first = st.status == SweepStatus::Queued;
+        if let Some(run) = st.parked.pop() {
+            return Some((Work::Resumed(Box::new(run)), first));
+        }
+        let total = self.sweep.total();
+        while st.next < total && st.is_done(st.next) {
+            st.next += 1;
+        }
+        if st.next >= total {
+            return None;
+        }
+        let k = st.next;
+        st.next += 1;
+        st.in_flight += 1;
+        if first {
+            st.status = SweepStatus::Running;
+            st.started_unix_s = Some(super::durable::unix_s(std::time::SystemTime::now()));
+        }
+        Some((Work::New(k), first))
+    }
+
+    /// Sets a variant aside; returns false (and drops it) if the sweep was cancelled meanwhile.
+    fn park(&self, run: VariantRun) -> bool {
+        let mut st = lock(&self.state);
+        if self.cancel.load(Ordering::Relaxed) || st.status.is_final() {
+            st.in_flight = st.in_flight.saturating_sub(1);
+            return false;
+        }
+        st.parked.push(run);
+        true
+    }
+
+    /// Gives up a variant (cancel or shutdown); returns whether the sweep is now cancelled
+    /// with nothing in flight.
+    fn abandon(&self) -> bool {
+        let mut st = lock(&self.state);
+        st.in_flight = st.in_flight.saturating_sub(1);
+        self.settle_cancel(&mut st)
+    }
+
+    fn settle_cancel(&self, st: &mut SweepState) -> bool {
+        if self.cancel.load(Ordering::Relaxed) && !st.status.is_final() && st.in_flight == 0 {
+            st.status = SweepStatus::Cancelled;
+            st.finished_unix_s = Some(super::durable::unix_s(std::time::SystemTime::now()));
+            return true;
+        }
+        false
+    }
+
+    /// Adds a row (once per variant); returns the status the sweep reached if it ended.
+    fn record(&self, row: VariantOutcome, in_flight: bool) -> Option<SweepStatus> {
+        let mut st = lock(&self.state);
+        if in_flight {
+            st.in_flight = st.in_flight.saturating_sub(1);
+        }
+        let k = row.variant;
+        if k >= self.sweep.total() || st.is_done(k) {
+            return None;
+        }
+        st.done[(k / 64) as usize] |= 1 << (k % 64);
+        st.counts[match row.status {
+            VariantStatus::Completed => 0,
+            VariantStatus::Failed => 1,
+            VariantStatus::Invalid => 2,
+        }] += 1;
+        st.rows.push(row);
+        if st.status.is_final() {
+            return None;
+        }
+        if st.rows.len() as u64 == self.sweep.total() {
+            st.status = SweepStatus::Completed;
+            st.finished_unix_s = Some(super::durable::unix_s(std::time::SystemTime::now()));
+            return Some(SweepStatus::Completed);
+        }
+        self.settle_cancel(&mut st).then_some(SweepStatus::Cancelled)
+    }
+
+    /// Raises the cancel flag; set-aside variants are dropped. Returns whether it ended now.
+    fn request_cancel(&self) -> bool {
+        self.cancel.store(true, Ordering::Relaxed);
+        let mut st = lock(&self.state);
+        let parked = std::mem::take(&mut st.parked).len();
+        st.in_flight = st.in_flight.saturating_sub(parked);
+        self.settle_cancel(&mut st)
+    }
+}
+
+/// Why a sweep was refused or a request on one did nothing.
+#[derive(Debug, thiserror::Error)]
+pub enum SweepError {
+    /// The engine is shutting down.
+    #[error("the server is shutting down")]
+    ShuttingDown,
+    /// Too many live sweeps.
+    #[error("{0} sweeps are queued or running, the most allowed")]
+    TooMany(usize),
+    /// No such sweep.
+    #[error("no such sweep")]
+    NotFound,
+    /// The sweep has ended.
+    #[error("the sweep has already ended")]
+    Ended,
+    /// The store failed.
+    #[error("the sweep could not be stored: {0}")]
+    Storage(String),
+}
+
+impl From<StoreError> for SweepError {
+    fn from(e: StoreError) -> Self {
+        Self::Storage(e.to_string())
+    }
+}
+
+/// The registry of sweeps, oldest first.
+#[derive(Debug, Default)]
+pub(crate) struct SweepRegistry {
+    sweeps: Mutex<Vec<Arc<SweepJob>>>,
+}
+
+impl EngineInner {
+    /// Admits a validated sweep: stored, listed, and offered to the workers.
+    pub(crate) fn submit_sweep(
+        &self,
+        sweep: Sweep,
+        document: Arc<str>,
+        owner: Option<String>,
+    ) -> Result<Arc<SweepJob>, SweepError> {
+        if self.closing.load(Ordering::Relaxed) {
+            return Err(SweepError::ShuttingDown);
+        }
+        let live = lock(&self.sweeps.sweeps).iter().filter(|s| !s.view().status.is_final()).count();
+        if live >= self.config.max_live_sweeps {
+            return Err(SweepError::TooMany(live));
+        }
+        let created = super::durable::unix_s(std::time::SystemTime::now());
+        let job = Arc::new(SweepJob::new(Uuid::new_v4(), owner, document, sweep, created));
+        if let Some(store) = &self.durable {
+            store.insert_sweep(&NewSweep {
+                id: job.id,
+                owner: job.owner.as_deref(),
+                created_unix_s: created,
+                document: &job.document,
+            })?;
+        }
+        lock(&self.sweeps.sweeps).push(job.clone());
+        self.scheduler.offer_sweep(job.clone());
+        Ok(job)
+    }
+
+    /// At start-up: brings back every stored sweep; unfinished ones carry on where they were.
+    pub(crate) fn recover_sweeps(&self) -> Result<(), StoreError> {
+        let Some(store) = &self.durable else { return Ok(()) };
+        let limits = &self.config.limits;
+        let (mut resumed, mut ended) = (0usize, 0usize);
+        for s in store.load_sweeps()? {
+            let status = SweepStatus::parse(&s.status)
+                .ok_or_else(|| StoreError::Corrupt(format!("sweep status `{}`", s.status)))?;
+            let plan = crate::sim::sweep::parse_sweep(&s.document)
+                .and_then(|doc| Sweep::new(doc, limits, u64::MAX));
+            let sweep = match plan {
+                Ok(p) => p,
+                Err(e) => {
+                    // A document this build no longer accepts: keep nothing half-alive.
+                    tracing::warn!(sweep = %s.id, "stored sweep no longer valid, cancelled: {e}");
+                    store.mark_sweep(
+                        &s.id,
+                        "cancelled",
+                        super::durable::unix_s(std::time::SystemTime::now()),
+                    )?;
+                    continue;
+                }
+            };
+            let job = SweepJob::new(s.id, s.owner, s.document.into(), sweep, s.created_unix_s);
+            for r in s.rows {
+                let row: VariantOutcome = serde_json::from_str(&r.row_json)
+                    .map_err(|e| StoreError::Corrupt(format!("sweep row: {e}")))?;
+                job.record(row, false);
+            }
+            {
+                let mut st = lock(&job.state);
+                st.started_unix_s = s.started_unix_s;
+                st.finished_unix_s = s.finished_unix_s;
+                st.status = match status {
+                    // Rows all there but the end not written (a crash in between).
+                    _ if st.rows.len() as u64 == job.sweep.total() => SweepStatus::Completed,
+                    SweepStatus::Running if st.rows.is_empty() => SweepStatus::Queued,
+                    other => other,
+                };
+            }
+            let job = Arc::new(job);
+            let live = !job.view().status.is_final();
+            lock(&self.sweeps.sweeps).push(job.clone());
+            if live {
+                resumed += 1;
+                self.scheduler.offer_sweep(job);
+            } else {
+                ended += 1;
+            }
+        }
+        tracing::info!(resumed, ended, "sweeps recovered from the store");
+        Ok(())
+    }
+
+    /// The sweep with this id.
+    pub(crate) fn sweep(&self, id: &Uuid) -> Option<Arc<SweepJob>> {
+        lock(&self.sweeps.sweeps).iter().find(|s| s.id == *id).cloned()
+    }
+
+    /// Every sweep, oldest first.
+    pub(crate) fn sweeps(&self) -> Vec<Arc<SweepJob>> {
+        lock(&self.sweeps.sweeps).clone()
+    }
+
+    /// Cancels a sweep: no variant starts after this; running ones stop at their next chunk.
+    pub(crate) fn cancel_sweep(&self, job: &SweepJob) -> Result<(), SweepError> {
+        if job.view().status.is_final() {
+            return Err(SweepError::Ended);
+        }
+        if job.request_cancel() {
+            self.store_sweep_status(job, SweepStatus::Cancelled);
+        }
+        Ok(())
+    }
+
+    /// Deletes a sweep and its rows (cancelling it first).
+    pub(crate) fn delete_sweep(&self, id: &Uuid) -> Result<(), SweepError> {
+        let job = self.sweep(id).ok_or(SweepError::NotFound)?;
+        job.request_cancel();
+        if let Some(store) = &self.durable {
+            store.delete_sweep(id)?;
+        }
+        lock(&self.sweeps.sweeps).retain(|s| s.id != *id);
+        Ok(())
+    }
+
+    fn store_sweep_status(&self, job: &SweepJob, status: SweepStatus) {
+        if let Some(store) = &self.durable {
+            let at = super::durable::unix_s(std::time::SystemTime::now());
+            if let Err(e) = store.mark_sweep(&job.id, status.as_str(), at) {
+                tracing::error!(sweep = %job.id, "could not store the status: {e}");
+            }
+        }
+    }
+
+    /// Adds a finished variant's row: stored first, then shown.
+    fn finish_variant(&self, job: &SweepJob, row: VariantOutcome) {
+        if let Some(store) = &self.durable {
+            let stored = StoredRow {
+                variant: row.variant,
+                row_json: serde_json::to_string(&row).unwrap_or_default(),
+            };
+            if let Err(e) = store.record_sweep_rows(&job.id, &[stored]) {
+                // Not shown either: the variant runs again after a restart.
+                tracing::error!(sweep = %job.id, variant = row.variant, "could not store a row: {e}");
+                if job.abandon() {
+                    self.store_sweep_status(job, SweepStatus::Cancelled);
+                }
+                return;
+            }
+        }
+        if let Some(end) = job.record(row, true) {
+            self.store_sweep_status(job, end);
+        }
+    }
+}
+
+/// Takes the next variant of any live sweep (round robin between sweeps) — called by a worker
+/// with no session ready, under the scheduler's lock.
+pub(crate) fn next_variant(
+    sweeps: &mut std::collections::VecDeque<Arc<SweepJob>>,
+) -> Option<(Arc<SweepJob>, Work, bool)> {
+    while let Some(job) = sweeps.pop_front() {
+        if let Some((work, first)) = job.claim() {
+            sweeps.push_back(job.clone());
+            return Some((job, work, first));
+        }
+        // Nothing left to hand out: it ends when its last variants do.
+    }
+    None
+}
+
+/// Runs one variant on a worker, in chunks, until it ends, the sweep is cancelled, the engine
+/// closes, or a session becomes ready (then it is set aside and resumed later).
+pub(crate) fn run_variant(engine: &EngineInner, job: Arc<SweepJob>, work: Work, first: bool) {
+    if first {
+        engine.store_sweep_status(&job, SweepStatus::Running);
+    }
+    let limits = &engine.config.limits;
+    let mut run = match work {
+        Work::Resumed(run) => *run,
+        Work::New(k) => {
+            match catch_unwind(AssertUnwindSafe(|| VariantRun::start(&job.sweep, k, limits))) {
+                Ok(Ok(run)) => run,
+                Ok(Err(row)) => return engine.finish_variant(&job, row),
+                Err(_) => return engine.finish_variant(&job, panicked(&job.sweep, k)),
+            }
+        }
+    };
+    let n_vehicles = job.sweep.n_vehicles().max(1) as u64;
+    let chunk = (engine.config.chunk_vehicle_steps / n_vehicles).max(1);
+    loop {
+        if job.cancel.load(Ordering::Relaxed) || engine.closing.load(Ordering::Relaxed) {
+            if job.abandon() {
+                engine.store_sweep_status(&job, SweepStatus::Cancelled);
+            }
+            return;
+        }
+        match catch_unwind(AssertUnwindSafe(|| run.advance(chunk))) {
+            Ok(Some(row)) => return engine.finish_variant(&job, row),
+            Ok(None) => {}
+            Err(_) => return engine.finish_variant(&job, panicked(&job.sweep, run.variant())),
+        }
+        engine.metrics.vehicle_steps.fetch_add(chunk * n_vehicles, Ordering::Relaxed);
+        if engine.scheduler.session_ready() {
+            if job.park(run) {
+                engine.scheduler.offer_sweep(job);
+            } else if job.abandon_settled() {
+                engine.store_sweep_status(&job, SweepStatus::Cancelled);
+            }
+            return;
+        }
+    }
+}
+
+impl SweepJob {
+    /// After a refused `park` (which already counted the variant out): whether the sweep is
+    /// now cancelled with nothing in flight.
+    fn abandon_settled(&self) -> bool {
+        let mut st = lock(&self.state);
+        self.settle_cancel(&mut st)
+    }
+}
+
+fn panicked(sweep: &Sweep, k: u64) -> VariantOutcome {
+    VariantOutcome {
+        variant: k,
+        values: sweep.variant(k).values,
+        status: VariantStatus::Failed,
+        reason: Some("internal error: the simulation panicked".into()),
+        metrics: vec![None; sweep.metric_names().len()],
+    }
+}
