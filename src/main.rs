@@ -180,12 +180,12 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             for name in preset_names() {
                 let s = preset(name).expect("listed presets exist");
                 let first = s.description.split(". ").next().unwrap_or("");
-                println!("{name:<20} {first}");
+                print_stdout(&format!("{name:<20} {first}"));
             }
             Ok(ExitCode::SUCCESS)
         }
         Command::Preset { name } => {
-            println!("{}", named_preset(&name)?.to_json_pretty());
+            print_stdout(&named_preset(&name)?.to_json_pretty());
             Ok(ExitCode::SUCCESS)
         }
         Command::Serve {
@@ -328,7 +328,7 @@ fn run(scenario: &Scenario, out: Option<&Path>, limits: &Limits) -> Result<ExitC
     if let Some(f) = &outcome.failure {
         doc["reason"] = f.to_string().into();
     }
-    println!("{}", serde_json::to_string_pretty(&doc)?);
+    print_stdout(&serde_json::to_string_pretty(&doc)?);
     match outcome.failure {
         Some(f) => {
             eprintln!("error: run failed: {f}");
@@ -421,6 +421,20 @@ fn sweep_cmd(
         "invalid": agg.invalid,
         "metrics": agg.metrics,
     });
-    println!("{}", serde_json::to_string_pretty(&doc)?);
+    print_stdout(&serde_json::to_string_pretty(&doc)?);
     Ok(ExitCode::SUCCESS)
+}
+
+/// Prints a line on stdout; a closed pipe (`shoal preset X | head`) ends the program quietly
+/// instead of panicking, as command-line tools do.
+fn print_stdout(text: &str) {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    if let Err(e) = writeln!(stdout, "{text}").and_then(|()| stdout.flush()) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(0);
+        }
+        eprintln!("error: cannot write to stdout: {e}");
+        std::process::exit(i32::from(EXIT_BAD_INPUT));
+    }
 }
