@@ -1,9 +1,10 @@
 // Shoal dashboard: talks only to the public REST + WebSocket API (api/README.md).
 // app.js wires the page; run.js holds a run's series, charts.js the uPlot charts (Figs. 2–4,
-// V₂, clearance, actuators), view3d.js the three.js view (Fig. 1).
+// V₂, clearance, actuators), view3d.js the three.js view (Fig. 1), sweeps.js the sweep view.
 import { Run, loadRun } from './run.js';
 import { ChartSet, buildLayout, colour, composeCanvas, downloadCanvas } from './charts.js';
 import { createView, ned } from './view3d.js';
+import { initSweeps } from './sweeps.js';
 
 const API = '/api/v1';
 const ENDED = ['completed', 'cancelled', 'failed'];
@@ -17,6 +18,7 @@ const el = {
   view: $('view'), legend: $('legend'), follow: $('follow'), sonar: $('sonar'), fit: $('fit'), png: $('png'),
   cmpA: $('cmp-a'), cmpB: $('cmp-b'), compare: $('compare'), compareExit: $('compare-exit'),
   charts: $('charts'), chartLegend: $('chart-legend'), token: $('token'),
+  tabLive: $('tab-live'), tabSweeps: $('tab-sweeps'), livePanel: $('live-panel'), sweepsPanel: $('sweeps-panel'),
 };
 
 // ---------------------------------------------------------------- REST helpers
@@ -60,6 +62,7 @@ el.token.addEventListener('change', () => {
   if (token) localStorage.setItem(TOKEN_KEY, token); else localStorage.removeItem(TOKEN_KEY);
   loadPresets().then(ready);
   refreshSessions();
+  if (!el.sweepsPanel.hidden) sweeps.refreshList();
 });
 
 // Downloads (`<a download>`) cannot send the token: fetch them with it instead.
@@ -176,6 +179,42 @@ let charts = new ChartSet(el.charts, [new Run({ name: '', n: 0 })], { live: true
 window.__shoal = {
   state, view, charts: () => charts, chartDefs: () => charts.defs, runs: () => state.runs,
 };
+
+// ---------------------------------------------------------------- tabs: live view, sweeps
+
+function showTab(name) {
+  const live = name === 'live';
+  el.livePanel.hidden = !live;
+  el.sweepsPanel.hidden = live;
+  for (const [tab, on] of [[el.tabLive, live], [el.tabSweeps, !live]]) {
+    tab.setAttribute('aria-selected', String(on));
+    tab.tabIndex = on ? 0 : -1;
+  }
+  sweeps.setVisible(!live);
+}
+
+const sweeps = initSweeps({
+  api,
+  setStatus,
+  // A sweep's variant, started as a session: watched in the live view like any other.
+  openSession: async (id) => {
+    showTab('live');
+    await openStream(id, await scenarioOf(id));
+    refreshSessions();
+  },
+});
+window.__shoal.sweeps = sweeps;
+window.__shoal.showTab = showTab;
+el.tabLive.addEventListener('click', () => showTab('live'));
+el.tabSweeps.addEventListener('click', () => showTab('sweeps'));
+for (const tab of [el.tabLive, el.tabSweeps]) {
+  tab.addEventListener('keydown', (ev) => {
+    if (ev.key !== 'ArrowLeft' && ev.key !== 'ArrowRight') return;
+    const other = tab === el.tabLive ? el.tabSweeps : el.tabLive;
+    showTab(other === el.tabLive ? 'live' : 'sweeps');
+    other.focus();
+  });
+}
 
 function swatch(text, col, cls = '') {
   const s = document.createElement('span');

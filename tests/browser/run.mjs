@@ -39,9 +39,10 @@ const browser = await chromium.launch({
 const context = await browser.newContext({ viewport: { width: 1280, height: 720 } });
 const page = await context.newPage();
 const consoleErrors = [];
-// The deliberate invalid document's 422 is logged by Chromium as a failed resource: expected.
+// The deliberate invalid documents' 422s (a scenario, a sweep) are logged by Chromium as failed
+// resources: expected.
 const expected = (text) => /status of 422/.test(text) && expected422-- > 0;
-let expected422 = 1;
+let expected422 = 2;
 page.on('console', (m) => { if (m.type() === 'error' && !expected(m.text())) consoleErrors.push(m.text()); });
 page.on('pageerror', (e) => consoleErrors.push(String(e)));
 page.on('requestfailed', (r) => {
@@ -436,6 +437,211 @@ try {
     return `${r.frames} frames in ${wall.toFixed(1)} s, ` +
       `${perFrame.toFixed(2)} ms/frame, redraw ${perDraw.toFixed(1)} ms mean / ${r.perf.drawMax.toFixed(0)} ms max over ${r.perf.draws}, ` +
       `3D ${(r.perf.renderMs / Math.max(1, r.perf.renders)).toFixed(0)} ms × ${r.perf.renders}; ${r.lens[0]} samples per series`;
+  });
+
+  // ------------------------------------------------------------ the sweep view
+
+  const sweepApi = async (path) => {
+    const r = await page.request.get(`${BASE}/api/v1/sweeps${path}`);
+    assert(r.ok(), `GET /sweeps${path}: ${r.status()} ${await r.text()}`);
+    return r.json();
+  };
+  const sweep = {}; // the small sweep: its id, its rows from GET /results
+  const SMALL = {
+    name: 'browser-2x2', base: 'paper-fig1',
+    vary: [
+      { path: 'duration_s', values: [20] },
+      { path: 'control.gains.k_R', values: [1, 3] },
+      { path: 'control.gains.k_u', values: [200, 800] },
+      { path: 'vehicles[*].initial.position_m[0]', normal: { mean: 0, std: 2 }, offset: true },
+    ],
+    samples: 2, seed: 7,
+  };
+
+  await check('a bad sweep document shows the error path vary[0].path', async () => {
+    await page.click('#tab-sweeps');
+    await page.waitForSelector('#sweeps-panel:not([hidden])', { timeout: 5000 });
+    assert(await page.isHidden('#live-panel'), 'the live view is still shown');
+    const example = JSON.parse(await page.inputValue('#sweep-doc'));
+    assert(example.base === 'paper-fig1' && example.vary.length === 4, `example ${JSON.stringify(example)}`);
+    await page.fill('#sweep-doc', JSON.stringify({ base: 'paper-fig1', vary: [{ path: 'name', values: [1] }] }));
+    await page.click('#sweep-submit');
+    await page.waitForSelector('#sweep-errors .error-path', { timeout: 10000 });
+    const paths = await page.$$eval('#sweep-errors .error-path', (xs) => xs.map((x) => x.textContent));
+    assert(paths.includes('vary[0].path'), `paths shown: ${JSON.stringify(paths)}`);
+    assert(await page.getAttribute('#sweep-doc', 'aria-invalid') === 'true', 'editor not marked invalid');
+    const text = await page.textContent('#sweep-errors');
+    return text.replace(/\s+/g, ' ').slice(0, 120);
+  });
+
+  await check('a 2×2 grid × 2 samples sweep from the editor completes; its table equals GET /results', async () => {
+    await page.fill('#sweep-doc', JSON.stringify(SMALL, null, 2));
+    await page.click('#sweep-submit');
+    await page.waitForSelector('#sweep-errors.ok', { timeout: 10000 });
+    await page.waitForFunction(() => {
+      const s = window.__shoal.sweeps.state;
+      return s.info?.name === 'browser-2x2' && s.info.status === 'completed' && s.rows.length === 8 && !s.polling;
+    }, null, { timeout: 60000, polling: 200 });
+    sweep.id = await page.evaluate(() => window.__shoal.sweeps.state.id);
+    const info = await sweepApi(`/${sweep.id}`);
+    assert(info.total === 8 && info.done === 8 && info.grid_points === 4 && info.samples === 2, `info ${JSON.stringify(info)}`);
+    const res = await sweepApi(`/${sweep.id}/results?format=json&since=0&limit=100`);
+    assert(res.rows.length === 8 && res.status === 'completed', `results: ${res.rows.length} rows, ${res.status}`);
+    sweep.rows = new Map(res.rows.map((r) => [r.variant, r]));
+    sweep.info = info;
+    const table = await page.$$eval('#sweep-rows tbody tr', (trs) => trs.map((tr) => ({
+      variant: Number(tr.dataset.variant),
+      cells: [...tr.cells].map((td) => ({ key: td.dataset.key, v: td.dataset.v ?? null, text: td.textContent })),
+    })));
+    assert(table.length === 8, `${table.length} rows in the table`);
+    assert(table.map((r) => r.variant).join() === '0,1,2,3,4,5,6,7', `order ${table.map((r) => r.variant)}`);
+    let compared = 0;
+    for (const tr of table) {
+      const row = sweep.rows.get(tr.variant);
+      assert(row, `variant ${tr.variant} is not in /results`);
+      for (const c of tr.cells) {
+        if (c.key.startsWith('v:')) {
+          const want = row.values[c.key.slice(2)];
+          assert(Number(c.v) === want, `variant ${tr.variant} ${c.key}: table ${c.v}, JSON ${want}`);
+          compared++;
+        } else if (c.key.startsWith('m:')) {
+          const want = row.metrics[c.key.slice(2)];
+          assert(want === null ? c.v === null && c.text === '–' : Number(c.v) === want,
+            `variant ${tr.variant} ${c.key}: table ${c.v} (${c.text}), JSON ${want}`);
+          compared++;
+        } else if (c.key === 'status') {
+          assert(c.text === row.status, `variant ${tr.variant} status ${c.text}, JSON ${row.status}`);
+        }
+      }
+    }
+    const cols = table[0].cells.filter((c) => c.key.startsWith('v:')).map((c) => c.key.slice(2));
+    assert(cols.join() === info.columns.join(), `value columns ${cols}, sweep ${info.columns}`);
+    // Sorting by a metric, then back.
+    const metric = 'max_abs_final_range_error_m';
+    await page.click(`#sweep-rows th[data-key="m:${metric}"] button`);
+    const sorted = await page.$$eval(`#sweep-rows tbody td[data-key="m:${metric}"]`, (tds) => tds.map((td) => Number(td.dataset.v)));
+    assert(sorted.every((v, i) => i === 0 || sorted[i - 1] <= v), `not ascending: ${sorted}`);
+    assert(await page.getAttribute(`#sweep-rows th[data-key="m:${metric}"]`, 'aria-sort') === 'ascending', 'aria-sort');
+    await page.click('#sweep-rows th[data-key="variant"] button');
+    const statuses = [...sweep.rows.values()].map((r) => r.status);
+    return `${table.length} rows, ${compared} cells equal to the JSON; statuses ${[...new Set(statuses)]}; sorted by ${metric}`;
+  });
+
+  await check('the sweep\'s scatter has 8 finite points at the rows\' values; the CSV link downloads all rows', async () => {
+    await page.selectOption('#sweep-sc-column', 'control.gains.k_R');
+    await page.selectOption('#sweep-sc-metric', 'max_abs_final_range_error_m');
+    const sc = await page.evaluate(() => {
+      const u = window.__shoal.sweeps.scatter();
+      const pts = [];
+      for (let k = 1; k < u.data.length; k++) {
+        u.data[k].forEach((y, i) => { if (y != null && Number.isFinite(y) && Number.isFinite(u.data[0][i])) pts.push([u.data[0][i], y, k]); });
+      }
+      return { pts, paths: u.series.slice(1).map((s) => s.points.show && typeof s.paths === 'function'), w: u.width, h: u.height };
+    });
+    assert(sc.pts.length === 8, `${sc.pts.length} finite points`);
+    const want = [...sweep.rows.values()].map((r) => `${r.values['control.gains.k_R']}|${r.metrics.max_abs_final_range_error_m}`).sort();
+    const got = sc.pts.map(([x, y]) => `${x}|${y}`).sort();
+    assert(want.join() === got.join(), `points ${got} vs rows ${want}`);
+    const href = await page.getAttribute('#sweep-csv', 'href');
+    assert(href === `/api/v1/sweeps/${sweep.id}/results?format=csv`, `href ${href}`);
+    const csv = await (await page.request.get(BASE + href)).text();
+    const lines = csv.trim().split('\n');
+    const header = ['variant', ...sweep.info.columns, 'status', ...sweep.info.metrics, 'reason'].join(',');
+    assert(lines.length === 9 && lines[0] === header, `CSV: ${lines.length} lines, header ${lines[0].slice(0, 80)}`);
+    return `${sc.pts.length} points on ${sc.w}x${sc.h}; CSV ${lines.length} lines`;
+  });
+
+  await check('the heatmap draws 4 cells, each the mean over samples from /aggregate, in distinct colours', async () => {
+    const metric = 'max_abs_final_range_error_m';
+    await page.selectOption('#sweep-hm-metric', metric);
+    await page.selectOption('#sweep-hm-x', 'control.gains.k_R');
+    await page.selectOption('#sweep-hm-y', 'control.gains.k_u');
+    const agg = await sweepApi(`/${sweep.id}/aggregate`);
+    assert(agg.grid.length === 4, `${agg.grid.length} grid points in /aggregate`);
+    const h = await page.evaluate(() => {
+      const heat = window.__shoal.sweeps.heat();
+      const c = document.getElementById('sweep-heat');
+      const g = c.getContext('2d');
+      const pr = c.width / c.clientWidth;
+      const px = heat.cells.map((cell) => {
+        const [x, y] = cell.rect;
+        return Array.from(g.getImageData(Math.round((x + 5) * pr), Math.round((y + 5) * pr), 1, 1).data.slice(0, 3));
+      });
+      return { cells: heat.cells.map(({ x, y, value, colour }) => ({ x, y, value, colour })), px, xs: heat.xs, ys: heat.ys };
+    });
+    assert(h.cells.length === 4 && h.xs.join() === '1,3' && h.ys.join() === '200,800', `cells ${JSON.stringify(h.cells)}`);
+    for (const cell of h.cells) {
+      const g = agg.grid.find((p) => p.values.some(([c, v]) => c === 'control.gains.k_R' && v === cell.x) &&
+        p.values.some(([c, v]) => c === 'control.gains.k_u' && v === cell.y));
+      const mean = g.aggregate.metrics.find((m) => m.metric === metric).mean;
+      assert(Math.abs(cell.value - mean) <= 1e-12 * Math.max(1, Math.abs(mean)), `cell (${cell.x}, ${cell.y}): ${cell.value}, /aggregate ${mean}`);
+    }
+    const keys = h.px.map((p) => p.join(','));
+    const distinctValues = new Set(h.cells.map((c) => c.value)).size;
+    assert(new Set(keys).size === distinctValues, `${new Set(keys).size} distinct cell colours for ${distinctValues} distinct means: ${keys.join(' | ')}`);
+    h.px.forEach((p, i) => {
+      const m = /rgb\((\d+),(\d+),(\d+)\)/.exec(h.cells[i].colour).slice(1).map(Number);
+      assert(p.every((v, k) => Math.abs(v - m[k]) <= 2), `cell ${i} pixel ${p}, colour ${h.cells[i].colour}`);
+    });
+    await page.evaluate(() => { document.querySelector('#sweeps-panel main').scrollTop = 0; });
+    await page.screenshot({ path: join(SHOTS, 'sweeps.png') });
+    await page.setViewportSize({ width: 1280, height: 1400 });
+    await page.waitForTimeout(500);
+    await page.screenshot({ path: join(SHOTS, 'sweeps-full.png') });
+    await page.setViewportSize({ width: 1280, height: 720 });
+    await page.waitForTimeout(300);
+    return h.cells.map((c) => `(${c.x}, ${c.y}) ${c.value.toFixed(3)}`).join(', ');
+  });
+
+  await check('clicking a row opens that variant as a session, in the live view, with its values', async () => {
+    const k = 5;
+    const row = sweep.rows.get(k);
+    const before = await page.evaluate(() => window.__shoal.state.id);
+    await page.click(`#sweep-rows tbody tr[data-variant="${k}"] td[data-key="status"]`);
+    await page.waitForFunction((b) => window.__shoal.state.id && window.__shoal.state.id !== b && window.__shoal.state.frames > 10,
+      before, { timeout: 20000 });
+    assert(await page.isVisible('#live-panel') && await page.isHidden('#sweeps-panel'), 'the live view is not shown');
+    const id = await page.evaluate(() => window.__shoal.state.id);
+    const doc = await (await page.request.get(`${BASE}/api/v1/sessions/${id}/scenario`)).json();
+    const variant = await sweepApi(`/${sweep.id}/variants/${k}`);
+    const base = await (await page.request.get(`${BASE}/api/v1/presets/paper-fig1`)).json();
+    const v = row.values;
+    assert(doc.duration_s === 20 && v.duration_s === 20, `duration_s ${doc.duration_s}`);
+    assert(doc.control.gains.k_R === v['control.gains.k_R'] && doc.control.gains.k_u === v['control.gains.k_u'],
+      `gains k_R ${doc.control.gains.k_R} k_u ${doc.control.gains.k_u}, row ${JSON.stringify(v)}`);
+    doc.vehicles.forEach((veh, i) => {
+      const off = v[`vehicles[${i}].initial.position_m[0]`];
+      assert(Number.isFinite(off), `no column for vehicle ${i}: ${Object.keys(v)}`);
+      const want = base.vehicles[i].initial.position_m[0] + off;
+      assert(Math.abs(veh.initial.position_m[0] - want) < 1e-9, `vehicle ${i} x ${veh.initial.position_m[0]}, base + offset ${want}`);
+      assert(veh.initial.position_m[0] === variant.vehicles[i].initial.position_m[0], `vehicle ${i}: session and /variants/${k} differ`);
+    });
+    return `session ${id.slice(0, 8)}: k_R ${doc.control.gains.k_R}, k_u ${doc.control.gains.k_u}, x0 ${doc.vehicles.map((x) => x.initial.position_m[0].toFixed(3))}`;
+  });
+
+  await check('Cancel on a longer sweep ends it cancelled; Delete removes it', async () => {
+    await page.click('#tab-sweeps');
+    const long = { name: 'browser-long', base: 'paper-fig1',
+      vary: [{ path: 'duration_s', values: [300] }, { path: 'control.gains.k_R', values: [0.5, 1, 1.5, 2, 2.5, 3, 3.5, 4] }],
+      samples: 10, seed: 3 };
+    await page.fill('#sweep-doc', JSON.stringify(long, null, 2));
+    await page.click('#sweep-submit');
+    await page.waitForFunction(() => window.__shoal.sweeps.state.info?.name === 'browser-long', null, { timeout: 10000 });
+    const id = await page.evaluate(() => window.__shoal.sweeps.state.id);
+    await page.click('#sweep-cancel');
+    await page.waitForFunction(() => window.__shoal.sweeps.state.info?.status === 'cancelled' && !window.__shoal.sweeps.state.polling,
+      null, { timeout: 20000 });
+    const info = await sweepApi(`/${id}`);
+    assert(info.status === 'cancelled', `status ${info.status}`);
+    assert(info.done < info.total, `done ${info.done} of ${info.total}`);
+    const li = page.locator(`#sweep-list li[data-id="${id}"]`);
+    await page.waitForFunction((i) => document.querySelector(`#sweep-list li[data-id="${i}"] .st`)?.textContent === 'cancelled', id, { timeout: 5000 });
+    await li.locator('button', { hasText: 'Delete' }).click();
+    await page.waitForFunction((i) => !document.querySelector(`#sweep-list li[data-id="${i}"]`), id, { timeout: 5000 });
+    const gone = await page.request.get(`${BASE}/api/v1/sweeps/${id}`);
+    assert(gone.status() === 404, `GET after DELETE: ${gone.status()}`);
+    assert(await page.isHidden('#sweep-detail'), 'the deleted sweep is still shown');
+    return `cancelled after ${info.done} of ${info.total} variants`;
   });
 
   await check('no console errors', async () => {
