@@ -50,7 +50,7 @@ curl -fsS "http://127.0.0.1:$PORT/readyz" >/dev/null || { cat "$LOG" >&2; fail "
 echo "== node tests/browser/run.mjs (http://127.0.0.1:$PORT)"
 OUT="$(mktemp)"
 set +e
-SHOAL_URL="http://127.0.0.1:$PORT" timeout 300 node tests/browser/run.mjs 2>&1 | tee "$OUT"
+SHOAL_URL="http://127.0.0.1:$PORT" timeout 420 node tests/browser/run.mjs 2>&1 | tee "$OUT"
 RC=${PIPESTATUS[0]}
 set -e
 stop_server

@@ -691,8 +691,15 @@ export function initSweeps({ api, openSession, setStatus }) {
     }
     const missing = h.cells.filter((x) => x.value == null).length;
     el.hmNote.textContent = `${h.cells.length} cells (${h.xs.length} × ${h.ys.length}): mean of ${h.metric} over each grid point's samples` +
-      (st.info && (st.info.grid_columns ?? []).filter(Boolean).length > (h.cy ? 2 : 1) ? ', averaged over the other grid axes' : '') +
+      (otherGridAxes(h).length ? `, averaged over ${otherGridAxes(h).join(', ')}` : '') +
       (missing ? `; ${missing} grey cells without a value` : '') + '.';
+  }
+
+  /** Grid columns with more than one value that the heatmap does not show: averaged over. */
+  function otherGridAxes(h) {
+    const info = st.info;
+    if (!info) return [];
+    return (info.columns ?? []).filter((c, i) => info.grid_columns?.[i] && c !== h.cx && c !== h.cy && gridSize(c) > 1);
   }
 
   for (const s of [el.hmMetric, el.hmX, el.hmY]) s.addEventListener('change', drawHeat);
