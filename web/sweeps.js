@@ -286,7 +286,9 @@ export function initSweeps({ api, openSession, setStatus }) {
         st.info = info.body;
         const k = st.list.findIndex((s) => s.id === id);
         if (k >= 0) { st.list[k] = info.body; renderList(); }
+        // Read after the rows: when it says ended, rows up to its `done` are still to fetch.
         status = info.body.status;
+        done = Math.max(done, info.body.done);
       }
       const ended = ENDED.includes(status) && st.rows.length >= done;
       const now = performance.now();
@@ -684,10 +686,12 @@ export function initSweeps({ api, openSession, setStatus }) {
     g.fillStyle = '#222';
     g.textAlign = 'left';
     g.textBaseline = 'middle';
-    if (vals.length) {
+    if (vals.length && hi > lo) {
       g.fillText(fmt(hi), bx + bw + 4, T + 5);
-      if (hi > lo) g.fillText(fmt((lo + hi) / 2), bx + bw + 4, T + ph / 2);
+      g.fillText(fmt((lo + hi) / 2), bx + bw + 4, T + ph / 2);
       g.fillText(fmt(lo), bx + bw + 4, T + ph - 5);
+    } else if (vals.length) {
+      g.fillText(`all ${fmt(lo)}`, bx + bw + 4, T + ph / 2);
     }
     const missing = h.cells.filter((x) => x.value == null).length;
     el.hmNote.textContent = `${h.cells.length} cells (${h.xs.length} × ${h.ys.length}): mean of ${h.metric} over each grid point's samples` +

@@ -552,12 +552,17 @@ try {
   });
 
   await check('the heatmap draws 4 cells, each the mean over samples from /aggregate, in distinct colours', async () => {
-    const metric = 'max_abs_final_range_error_m';
+    const agg = await sweepApi(`/${sweep.id}/aggregate`);
+    assert(agg.grid.length === 4, `${agg.grid.length} grid points in /aggregate`);
+    // A metric whose mean differs at every grid point (at 20 s several do not depend on k_R).
+    const means = (m) => agg.grid.map((g) => g.aggregate.metrics.find((x) => x.metric === m)?.mean);
+    const distinct = sweep.info.metrics.filter((m) => { const v = means(m); return v.every(Number.isFinite) && new Set(v).size === 4; });
+    const metric = ['v0_converged_s', 'v0_v2_rate_per_s'].find((m) => distinct.includes(m)) ?? distinct[0];
+    assert(metric, 'no metric differs between the 4 grid points');
     await page.selectOption('#sweep-hm-metric', metric);
     await page.selectOption('#sweep-hm-x', 'control.gains.k_R');
     await page.selectOption('#sweep-hm-y', 'control.gains.k_u');
-    const agg = await sweepApi(`/${sweep.id}/aggregate`);
-    assert(agg.grid.length === 4, `${agg.grid.length} grid points in /aggregate`);
+    await page.selectOption('#sweep-sc-metric', metric); // for the screenshot
     const h = await page.evaluate(() => {
       const heat = window.__shoal.sweeps.heat();
       const c = document.getElementById('sweep-heat');
@@ -577,8 +582,7 @@ try {
       assert(Math.abs(cell.value - mean) <= 1e-12 * Math.max(1, Math.abs(mean)), `cell (${cell.x}, ${cell.y}): ${cell.value}, /aggregate ${mean}`);
     }
     const keys = h.px.map((p) => p.join(','));
-    const distinctValues = new Set(h.cells.map((c) => c.value)).size;
-    assert(new Set(keys).size === distinctValues, `${new Set(keys).size} distinct cell colours for ${distinctValues} distinct means: ${keys.join(' | ')}`);
+    assert(new Set(keys).size === 4, `${new Set(keys).size} distinct cell colours: ${keys.join(' | ')}`);
     h.px.forEach((p, i) => {
       const m = /rgb\((\d+),(\d+),(\d+)\)/.exec(h.cells[i].colour).slice(1).map(Number);
       assert(p.every((v, k) => Math.abs(v - m[k]) <= 2), `cell ${i} pixel ${p}, colour ${h.cells[i].colour}`);
@@ -590,7 +594,7 @@ try {
     await page.screenshot({ path: join(SHOTS, 'sweeps-full.png') });
     await page.setViewportSize({ width: 1280, height: 720 });
     await page.waitForTimeout(300);
-    return h.cells.map((c) => `(${c.x}, ${c.y}) ${c.value.toFixed(3)}`).join(', ');
+    return `${metric}: ` + h.cells.map((c) => `(${c.x}, ${c.y}) ${c.value.toFixed(3)}`).join(', ');
   });
 
   await check('clicking a row opens that variant as a session, in the live view, with its values', async () => {
