@@ -623,7 +623,29 @@ try {
     return `session ${id.slice(0, 8)}: k_R ${doc.control.gains.k_R}, k_u ${doc.control.gains.k_u}, x0 ${doc.vehicles.map((x) => x.initial.position_m[0].toFixed(3))}`;
   });
 
-  await check('Cancel on a longer sweep ends it cancelled; Delete removes it', async () => {
+  await check('clicking a point of the scatter opens its variant as a session', async () => {
+    await page.click('#tab-sweeps');
+    await page.waitForFunction(() => window.__shoal.sweeps.scatter()?.width > 0, null, { timeout: 5000 });
+    const p = await page.evaluate(() => {
+      const u = window.__shoal.sweeps.scatter();
+      const pt = window.__shoal.sweeps.state.scatterPts.at(-1);
+      const r = u.over.getBoundingClientRect();
+      return { x: r.left + u.valToPos(pt.x, 'x'), y: r.top + u.valToPos(pt.py, 'y'), variant: pt.row.variant };
+    });
+    const before = await page.evaluate(() => window.__shoal.state.id);
+    await page.mouse.click(p.x, p.y);
+    await page.waitForFunction((b) => window.__shoal.state.id && window.__shoal.state.id !== b, before, { timeout: 20000 });
+    assert(await page.isVisible('#live-panel'), 'the live view is not shown');
+    const id = await page.evaluate(() => window.__shoal.state.id);
+    const doc = await (await page.request.get(`${BASE}/api/v1/sessions/${id}/scenario`)).json();
+    const variant = await sweepApi(`/${sweep.id}/variants/${p.variant}`);
+    assert(JSON.stringify(doc.control.gains) === JSON.stringify(variant.control.gains) &&
+      doc.vehicles.every((v, i) => v.initial.position_m[0] === variant.vehicles[i].initial.position_m[0]),
+    `session ${id.slice(0, 8)} is not variant ${p.variant}`);
+    return `variant ${p.variant} → session ${id.slice(0, 8)}`;
+  });
+
+  await check('a longer sweep\'s rows arrive while it runs (results?since=); Cancel ends it cancelled; Delete removes it', async () => {
     await page.click('#tab-sweeps');
     const long = { name: 'browser-long', base: 'paper-fig1',
       vary: [{ path: 'duration_s', values: [300] }, { path: 'control.gains.k_R', values: [0.5, 1, 1.5, 2, 2.5, 3, 3.5, 4] }],
@@ -632,12 +654,30 @@ try {
     await page.click('#sweep-submit');
     await page.waitForFunction(() => window.__shoal.sweeps.state.info?.name === 'browser-long', null, { timeout: 10000 });
     const id = await page.evaluate(() => window.__shoal.sweeps.state.id);
+    // The table grows poll by poll: at least two different non-zero row counts before the end.
+    const seen = new Set();
+    const t0 = Date.now();
+    while (seen.size < 2 && Date.now() - t0 < 60000) {
+      const n = await page.evaluate(() => window.__shoal.sweeps.state.rows.length);
+      if (n > 0) seen.add(n);
+      await page.waitForTimeout(150);
+    }
+    assert(seen.size >= 2, `row counts seen while running: ${[...seen]}`);
+    const running = await page.evaluate(() => ({ status: window.__shoal.sweeps.state.info.status, bar: document.getElementById('sweep-bar').value }));
+    assert(running.status === 'running' && running.bar > 0, `while running: ${JSON.stringify(running)}`);
     await page.click('#sweep-cancel');
     await page.waitForFunction(() => window.__shoal.sweeps.state.info?.status === 'cancelled' && !window.__shoal.sweeps.state.polling,
-      null, { timeout: 20000 });
+      null, { timeout: 30000 });
     const info = await sweepApi(`/${id}`);
     assert(info.status === 'cancelled', `status ${info.status}`);
-    assert(info.done < info.total, `done ${info.done} of ${info.total}`);
+    assert(info.done > 0 && info.done < info.total, `done ${info.done} of ${info.total}`);
+    // Every finished row reached the page once, as in GET /results.
+    const res = await sweepApi(`/${id}/results?format=json&since=0&limit=1000`);
+    const mine = await page.evaluate(() => window.__shoal.sweeps.state.rows.map((r) => r.variant));
+    assert(mine.length === info.done && new Set(mine).size === mine.length, `${mine.length} rows on the page (${new Set(mine).size} distinct), done ${info.done}`);
+    assert(mine.join() === res.rows.map((r) => r.variant).join(), 'the page\'s rows are not those of /results, in completion order');
+    const pager = await page.textContent('#sweep-pager');
+    assert(pager.includes(`of ${info.done} (${info.total} variants)`), `pager: ${pager}`);
     const li = page.locator(`#sweep-list li[data-id="${id}"]`);
     await page.waitForFunction((i) => document.querySelector(`#sweep-list li[data-id="${i}"] .st`)?.textContent === 'cancelled', id, { timeout: 5000 });
     await li.locator('button', { hasText: 'Delete' }).click();
@@ -645,7 +685,7 @@ try {
     const gone = await page.request.get(`${BASE}/api/v1/sweeps/${id}`);
     assert(gone.status() === 404, `GET after DELETE: ${gone.status()}`);
     assert(await page.isHidden('#sweep-detail'), 'the deleted sweep is still shown');
-    return `cancelled after ${info.done} of ${info.total} variants`;
+    return `row counts seen while running ${[...seen].join(', ')}; cancelled after ${info.done} of ${info.total} variants`;
   });
 
   await check('no console errors', async () => {
