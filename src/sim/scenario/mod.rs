@@ -17,6 +17,10 @@ use std::collections::BTreeMap;
 use std::fmt;
 
 pub use crate::sim::control::{Control, Formation, OpenLoop, OpenLoopEntry};
+pub use crate::sim::disturbance::{
+    AcousticLinkSpec, CurrentSpec, DeadReckoning, Disturbances, InitialDispersionSpec,
+    PositionFixSpec, RandomCurrentSpec,
+};
 pub use crate::sim::model::PlantKind;
 pub use crate::sim::world::{Cuboid, Cylinder, MotionSegment, Obstacle, Sonar, Sphere, Structure};
 
@@ -60,6 +64,10 @@ pub struct Scenario {
     /// When a run counts as diverged.
     #[serde(default, skip_serializing_if = "DivergenceLimits::is_default")]
     pub divergence: DivergenceLimits,
+    /// Ocean current, position-fix noise, acoustic link, initial dispersion (README,
+    /// "Disturbances"); absent: none, and the run is exactly the undisturbed one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbances: Option<Disturbances>,
 }
 
 /// One vehicle: a model preset, parameter overrides, and its initial state.
@@ -93,7 +101,7 @@ pub struct InitialState {
     /// (φ, θ, ψ) [deg], z-y-x Euler angles; |θ| < 90°.
     #[serde(default)]
     pub attitude_deg: [f64; 3],
-    /// (u, v, w) [m/s], body frame.
+    /// (u, v, w) [m/s], body frame, relative to the water (over ground too without a current).
     #[serde(default)]
     pub velocity_mps: [f64; 3],
     /// (p, q, r) [deg/s], body frame.

@@ -170,6 +170,7 @@ fn paper(name: &str, description: &str, gamma_gamma: f64, with_obstacles: bool) 
         obstacles: if with_obstacles { paper_obstacles() } else { Vec::new() },
         sonar: Some(Sonar::default()),
         plant: PlantKind::SixDof,
+        disturbances: None,
     }
 }
 
@@ -248,6 +249,7 @@ fn open_loop_remus(
         obstacles: Vec::new(),
         sonar: None,
         plant: Default::default(),
+        disturbances: None,
     }
 }
 

@@ -1,7 +1,7 @@
 //! Range checks that make a run meaningful and safe; every problem is reported with its path.
 
-use super::{FieldError, Scenario, ScenarioError};
-use crate::sim::control::formation::GainSchedule;
+use super::{Disturbances, FieldError, Scenario, ScenarioError};
+use crate::sim::control::formation::{Derivatives, GainSchedule};
 use crate::sim::control::{Control, Formation, OpenLoop, push_key};
 use crate::sim::model::PlantKind;
 use crate::sim::model::{ParamError, VEHICLE_PRESETS, VehicleModel, VehicleParams};
@@ -168,7 +168,119 @@ impl Scenario {
                 }
             }
         }
+        if let Some(d) = &self.disturbances {
+            check_disturbances(&mut c, d, self, dt_ok);
+        }
         if c.errors.is_empty() { Ok(()) } else { Err(ScenarioError { errors: c.errors }) }
+    }
+}
+
+/// Most acoustic-link samples in flight per vehicle, ⌊latency_s / period_s⌋ + 1: each vehicle
+/// keeps a ring of them, allocated when the world is built.
+pub const MAX_SAMPLES_IN_FLIGHT: f64 = 1000.0;
+
+/// Largest initial attitude dispersion per axis [deg]: the Euler kinematics are singular at
+/// |θ| = 90°, and a drawn pitch beyond the divergence bound is refused when the world is built.
+pub const MAX_ATTITUDE_STD_DEG: f64 = 30.0;
+
+fn check_disturbances(c: &mut Checker, d: &Disturbances, s: &Scenario, dt_ok: bool) {
+    let nonnegative3 = |c: &mut Checker, path: &str, v: &[f64; 3]| {
+        if c.finite3(path, v) {
+            for (k, x) in v.iter().enumerate() {
+                if *x < 0.0 {
+                    c.err(format!("{path}[{k}]"), format!("must be ≥ 0, got {x}"));
+                }
+            }
+        }
+    };
+    if let Some(cur) = &d.current {
+        c.finite3("disturbances.current.velocity_mps", &cur.velocity_mps);
+        if let Some(r) = &cur.random {
+            nonnegative3(c, "disturbances.current.random.std_mps", &r.std_mps);
+            c.positive("disturbances.current.random.time_constant_s", r.time_constant_s);
+        }
+    }
+    if let Some(f) = &d.position_fix
+        && !(f.std_m.is_finite() && f.std_m >= 0.0)
+    {
+        c.err(
+            "disturbances.position_fix.std_m",
+            format!("must be a finite number ≥ 0, got {}", f.std_m),
+        );
+    }
+    if let Some(l) = &d.acoustic_link {
+        let multiple = |c: &mut Checker, path: &str, x: f64| {
+            let ratio = x / s.dt_s;
+            if dt_ok && (ratio - ratio.round()).abs() > 1e-6 * ratio.max(1.0) {
+                c.err(path, format!("must be a whole multiple of dt_s ({} s), got {x}", s.dt_s));
+            }
+        };
+        let period_ok = c.positive("disturbances.acoustic_link.period_s", l.period_s);
+        if period_ok {
+            multiple(c, "disturbances.acoustic_link.period_s", l.period_s);
+        }
+        if !(l.latency_s.is_finite() && l.latency_s >= 0.0) {
+            c.err(
+                "disturbances.acoustic_link.latency_s",
+                format!("must be a finite number ≥ 0, got {}", l.latency_s),
+            );
+        } else {
+            multiple(c, "disturbances.acoustic_link.latency_s", l.latency_s);
+            if period_ok && l.latency_s / l.period_s + 1.0 > MAX_SAMPLES_IN_FLIGHT {
+                c.err(
+                    "disturbances.acoustic_link.latency_s",
+                    format!(
+                        "at most {MAX_SAMPLES_IN_FLIGHT} samples in flight: latency_s / period_s \
+                         must be below {}",
+                        MAX_SAMPLES_IN_FLIGHT - 1.0
+                    ),
+                );
+            }
+        }
+    }
+    match &s.control {
+        Control::OpenLoop(_) => {
+            for (present, path) in [
+                (d.position_fix.is_some(), "disturbances.position_fix"),
+                (d.acoustic_link.is_some(), "disturbances.acoustic_link"),
+            ] {
+                if present {
+                    c.err(path, "only formation control uses position fixes and the acoustic link");
+                }
+            }
+        }
+        Control::Formation(f) => {
+            if f.derivatives == Derivatives::Differentiated && d.perturbs_navigation() {
+                let path = if d.acoustic_link.is_some() {
+                    "disturbances.acoustic_link"
+                } else {
+                    "disturbances.position_fix"
+                };
+                c.err(
+                    path,
+                    "not with control.derivatives = differentiated (a verification mode on \
+                     exact states)",
+                );
+            }
+        }
+    }
+    if let Some(disp) = &d.initial_dispersion {
+        let p = "disturbances.initial_dispersion";
+        nonnegative3(c, &format!("{p}.position_std_m"), &disp.position_std_m);
+        nonnegative3(c, &format!("{p}.velocity_std_mps"), &disp.velocity_std_mps);
+        let path = format!("{p}.attitude_std_deg");
+        nonnegative3(c, &path, &disp.attitude_std_deg);
+        for (k, x) in disp.attitude_std_deg.iter().enumerate() {
+            if *x > MAX_ATTITUDE_STD_DEG {
+                c.err(
+                    format!("{path}[{k}]"),
+                    format!("must be at most {MAX_ATTITUDE_STD_DEG} deg"),
+                );
+            }
+        }
+        if s.plant == PlantKind::DesignModel && disp.attitude_std_deg[0] != 0.0 {
+            c.err(format!("{path}[0]"), "the design model has no roll: φ must start at 0");
+        }
     }
 }
 

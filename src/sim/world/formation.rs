@@ -10,6 +10,8 @@ use crate::sim::control::CommandFilter;
 use crate::sim::control::formation::{
     Derivatives, Formation, LawConfig, LawEval, LeaderMotion, evaluate, fin_command,
 };
+use crate::sim::disturbance::Navigation;
+use crate::sim::disturbance::link::AcousticLink;
 use crate::sim::model::{Actuators, EulerTrig, Plant, VehicleState};
 use nalgebra::{Matrix2, Vector2, Vector3, Vector6};
 
@@ -42,6 +44,11 @@ pub(super) struct FormationRun {
     points: Vec<Vector3<f64>>,
     /// The last updated vehicle's clearance to each obstacle [m].
     clearances: Vec<f64>,
+    /// What the vehicles know, when it is not the truth (`disturbances`); `None`: the true
+    /// state and leader, every step.
+    link: Option<AcousticLink>,
+    /// Scratch: `points` as the controller places them, at p̂ + (point − p).
+    nav_points: Vec<Vector3<f64>>,
 }
 
 /// What one vehicle's control update gives the world.
@@ -60,6 +67,7 @@ impl FormationRun {
         sonar: Sonar,
         dt_s: f64,
         n_vehicles: usize,
+        link: Option<AcousticLink>,
     ) -> Self {
         let vc = VehicleControl {
             filter_q: None,
@@ -80,7 +88,14 @@ impl FormationRun {
             vehicles: vec![vc; n_vehicles],
             points: Vec::with_capacity(n_obstacles),
             clearances: Vec::with_capacity(n_obstacles),
+            link,
+            nav_points: Vec::with_capacity(n_obstacles),
         }
+    }
+
+    /// Vehicle `i`'s navigation at its last update; `None` when it knows the truth.
+    pub(super) fn navigation(&self, i: usize) -> Option<Navigation> {
+        self.link.as_ref().map(|l| l.navigation(i))
     }
 
     /// The theorem's λ (Eq. 30) for the gains in force at t = 0 for vehicle 0's leader.
@@ -100,7 +115,12 @@ impl FormationRun {
     }
 
     /// Computes vehicle `i`'s command at `t_s` and advances its filters past it; `trig` is the
-    /// trig of `state`'s attitude.
+    /// trig of `state`'s attitude, `water_m` the current's displacement D(t) (for dead
+    /// reckoning through the water).
+    ///
+    /// With an acoustic link the law runs on the perceived leader and position (module
+    /// `disturbance::link`), while the frame it returns holds the law evaluated at the true
+    /// state and leader: the formation's true errors. The sonar is onboard: always true.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn update(
         &mut self,
@@ -110,6 +130,7 @@ impl FormationRun {
         trig: &EulerTrig,
         step: u64,
         t_s: f64,
+        water_m: &Vector3<f64>,
         events: &mut Vec<Event>,
     ) -> VehicleUpdate {
         let leader = self.structure.leader(i, t_s);
@@ -147,8 +168,25 @@ impl FormationRun {
         }
 
         let trapped = vc.trapped;
-        let cfg = self.config(&leader, trapped);
-        let eval = evaluate(&cfg, plant, state, trig, &leader, &self.points);
+        let perceived = self.link.as_mut().map(|l| l.perceive(i, step, t_s, &p, &leader, water_m));
+        let (eval, true_eval) = match perceived {
+            None => (
+                evaluate(&self.config(&leader, trapped), plant, state, trig, &leader, &self.points),
+                None,
+            ),
+            Some((nav_leader, delta)) => {
+                let mut nav_state = *state;
+                for k in 0..3 {
+                    nav_state.eta[k] += delta[k];
+                }
+                self.nav_points.clear();
+                self.nav_points.extend(self.points.iter().map(|q| q + delta));
+                let cfg = self.config(&nav_leader, trapped);
+                let eval = evaluate(&cfg, plant, &nav_state, trig, &nav_leader, &self.nav_points);
+                let truth = evaluate(&cfg, plant, state, trig, &leader, &self.points);
+                (eval, Some(truth))
+            }
+        };
 
         let wanted = match self.spec.derivatives {
             // Assumption 3: the vessel sets u^D = 0 for a trapped vehicle and takes it over (a new
@@ -201,7 +239,13 @@ impl FormationRun {
 
         VehicleUpdate {
             wanted,
-            frame: frame_of(&eval, &leader, min_clearance, vc.detected_mask, vc.trapped),
+            frame: frame_of(
+                true_eval.as_ref().unwrap_or(&eval),
+                &leader,
+                min_clearance,
+                vc.detected_mask,
+                vc.trapped,
+            ),
         }
     }
 

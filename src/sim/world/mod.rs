@@ -15,11 +15,15 @@ pub use structure::{MotionSegment, Structure, VirtualStructure, spherical};
 pub use summary::{FinalState, FormationSummary, Summary, VehicleSummary};
 
 use crate::sim::control::{Control, OpenLoop};
+use crate::sim::disturbance::current::{ground_velocity, step_in_current};
+use crate::sim::disturbance::dispersion::disperse;
+use crate::sim::disturbance::link::AcousticLink;
+use crate::sim::disturbance::{Current, Navigation};
 use crate::sim::model::{Actuators, EulerTrig, Plant, VehicleModel, VehicleParams, VehicleState};
 use crate::sim::scenario::{Limits, Scenario, ScenarioError};
 use formation::FormationRun;
 use metrics::FormationMetrics;
-use nalgebra::Vector6;
+use nalgebra::{Vector3, Vector6};
 
 /// What one vehicle looks like at one instant: the state at t and the command computed from it
 /// (applied over [t, t + dt]).
@@ -219,6 +223,18 @@ pub struct World {
     trig: Vec<EulerTrig>,
     /// The open-loop command last applied (before the limits).
     open_loop_wanted: Option<Actuators>,
+    /// The ocean current and the vehicles' water-relative velocities; `None` (still water)
+    /// keeps the plain step.
+    water: Option<Box<Water>>,
+}
+
+/// A world in a current (`disturbance::current`).
+#[derive(Debug, Clone)]
+struct Water {
+    current: Current,
+    /// Each vehicle's velocity relative to the water ν_r, the integrated state; the frame's ν
+    /// (over ground) is formed from it after each step.
+    nu_r: Vec<Vector6<f64>>,
 }
 
 /// Steps between exact recomputations of the carried attitude trig. Between them each step
@@ -251,13 +267,28 @@ impl World {
             let [phi, theta, psi] = init.attitude_deg.map(f64::to_radians);
             let [u, vv, w] = init.velocity_mps;
             let [p, q, r] = init.rates_dps.map(f64::to_radians);
-            vehicles.push(VehicleFrame {
-                state: VehicleState {
-                    eta: Vector6::new(x, y, z, phi, theta, psi),
-                    nu: Vector6::new(u, vv, w, p, q, r),
-                },
-                ..Default::default()
-            });
+            let mut state = VehicleState {
+                eta: Vector6::new(x, y, z, phi, theta, psi),
+                nu: Vector6::new(u, vv, w, p, q, r),
+            };
+            if let Some(d) = &scenario.disturbances
+                && let Some(spec) = &d.initial_dispersion
+            {
+                disperse(&mut state, spec, d.seed, i);
+                let limit = scenario.divergence.max_pitch_deg.to_radians();
+                if !(state.eta[4].abs() < limit) {
+                    return Err(ScenarioError::single(
+                        "disturbances.initial_dispersion.attitude_std_deg",
+                        format!(
+                            "vehicle {i}: the drawn initial pitch {:.2} deg is beyond ±{} deg \
+                             (divergence.max_pitch_deg); use a smaller std or another seed",
+                            state.eta[4].to_degrees(),
+                            scenario.divergence.max_pitch_deg
+                        ),
+                    ));
+                }
+            }
+            vehicles.push(VehicleFrame { state, ..Default::default() });
         }
         let n = vehicles.len();
         let (controller, metrics) = match &scenario.control {
@@ -273,6 +304,10 @@ impl World {
                     scenario.sonar.unwrap_or_default(),
                     scenario.dt_s,
                     n,
+                    scenario
+                        .disturbances
+                        .as_ref()
+                        .and_then(|d| AcousticLink::new(d, scenario.dt_s, n)),
                 );
                 let metrics = FormationMetrics::new(n, run.n_obstacles(), run.lambda(), structure);
                 (Controller::Formation(Box::new(run)), Some(metrics))
@@ -297,8 +332,21 @@ impl World {
             stats: vec![VehicleStats::default(); n],
             trig: Vec::new(),
             open_loop_wanted: None,
+            water: None,
         };
         world.refresh_trig();
+        if let Some(d) = &scenario.disturbances
+            && let Some(spec) = &d.current
+        {
+            // The document's initial velocity is through the water.
+            let current = Current::new(spec, scenario.dt_s, d.seed);
+            let v_c = current.velocity_mps();
+            let nu_r = world.frame.vehicles.iter().map(|vf| vf.state.nu).collect();
+            for (vf, trig) in world.frame.vehicles.iter_mut().zip(&world.trig) {
+                vf.state.nu = ground_velocity(&vf.state.nu, trig, &v_c);
+            }
+            world.water = Some(Box::new(Water { current, nu_r }));
+        }
         world.update_commands();
         world.update_peaks();
         Ok(world)
@@ -356,6 +404,11 @@ impl World {
         }
         self.events.clear();
         let dt = self.dt_s;
+        if let Some(mut water) = self.water.take() {
+            self.step_in_water(&mut water);
+            self.water = Some(water);
+            return self.finish_step();
+        }
         for (((vf, plant), stats), trig) in self
             .frame
             .vehicles
@@ -365,11 +418,7 @@ impl World {
             .zip(&mut self.trig)
         {
             if vf.saturated != [false; 3] {
-                for (acc, &sat) in stats.saturated_s.iter_mut().zip(&vf.saturated) {
-                    if sat {
-                        *acc += dt;
-                    }
-                }
+                accumulate_saturation(stats, vf.saturated, dt);
             }
             (vf.state, *trig) = plant.step_carrying(&vf.state, trig, &vf.command, dt);
         }
@@ -377,11 +426,66 @@ impl World {
         if self.frame.step.is_multiple_of(TRIG_REFRESH_STEPS) {
             self.refresh_trig();
         }
+        self.finish_step()
+    }
+
+    /// Time, divergence screen and the next commands: the end of every step.
+    #[inline]
+    fn finish_step(&mut self) -> Result<&Frame, SimError> {
+        let dt = self.dt_s;
         // k·dt, not a running sum, so that times do not drift.
         self.frame.t_s = self.frame.step as f64 * dt;
         self.check_divergence_and_peaks()?;
         self.update_commands();
         Ok(&self.frame)
+    }
+
+    /// [`Self::step`]'s integration in a current: every vehicle's (η, ν_r) through the water
+    /// held at its value at t (`disturbance::current`), then the water moves on, then ν over
+    /// ground from ν_r and the current at t + dt.
+    fn step_in_water(&mut self, water: &mut Water) {
+        let dt = self.dt_s;
+        let v_c = water.current.velocity_mps();
+        for ((((vf, plant), stats), trig), nu_r) in self
+            .frame
+            .vehicles
+            .iter_mut()
+            .zip(&self.plants)
+            .zip(&mut self.stats)
+            .zip(&mut self.trig)
+            .zip(&mut water.nu_r)
+        {
+            if vf.saturated != [false; 3] {
+                accumulate_saturation(stats, vf.saturated, dt);
+            }
+            let (next, next_trig) =
+                step_in_current(plant, &vf.state.eta, nu_r, trig, &vf.command, dt, &v_c);
+            (vf.state.eta, *nu_r, *trig) = (next.eta, next.nu, next_trig);
+        }
+        water.current.advance(dt);
+        self.frame.step += 1;
+        if self.frame.step.is_multiple_of(TRIG_REFRESH_STEPS) {
+            self.refresh_trig();
+        }
+        let v_c = water.current.velocity_mps();
+        for ((vf, trig), nu_r) in self.frame.vehicles.iter_mut().zip(&self.trig).zip(&water.nu_r) {
+            vf.state.nu = ground_velocity(nu_r, trig, &v_c);
+        }
+    }
+
+    /// The current now, v_c [m/s], NED; `None` in still water.
+    pub fn current_mps(&self) -> Option<[f64; 3]> {
+        self.water.as_ref().map(|w| w.current.velocity_mps().into())
+    }
+
+    /// How vehicle `vehicle`'s controller last saw itself and its leader, when the
+    /// disturbances make that differ from the truth (position fixes, acoustic link); `None`
+    /// otherwise (and under open-loop control).
+    pub fn navigation(&self, vehicle: usize) -> Option<Navigation> {
+        match &self.controller {
+            Controller::Formation(run) => run.navigation(vehicle),
+            Controller::OpenLoop(_) => None,
+        }
     }
 
     /// The summary of the run so far.
@@ -456,6 +560,7 @@ impl World {
         let t_s = self.frame.t_s;
         let step = self.frame.step;
         let record = self.is_record_step();
+        let water_m = self.water.as_ref().map_or(Vector3::zeros(), |w| w.current.displacement_m());
         match &mut self.controller {
             Controller::OpenLoop(ol) => {
                 let wanted = ol.command_at(t_s);
@@ -476,8 +581,16 @@ impl World {
                 for (vehicle, ((vf, plant), trig)) in
                     self.frame.vehicles.iter_mut().zip(&self.plants).zip(&self.trig).enumerate()
                 {
-                    let update =
-                        run.update(vehicle, plant, &vf.state, trig, step, t_s, &mut self.events);
+                    let update = run.update(
+                        vehicle,
+                        plant,
+                        &vf.state,
+                        trig,
+                        step,
+                        t_s,
+                        &water_m,
+                        &mut self.events,
+                    );
                     apply_command(
                         vf,
                         &plant.model,
@@ -507,6 +620,16 @@ impl World {
             let nu = &vf.state.nu;
             let speed_sq = nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2];
             stats.peak_speed_sq = stats.peak_speed_sq.max(speed_sq);
+        }
+    }
+}
+
+/// Adds `dt_s` to the saturated time of each saturated actuator.
+#[inline]
+fn accumulate_saturation(stats: &mut VehicleStats, saturated: [bool; 3], dt_s: f64) {
+    for (acc, &sat) in stats.saturated_s.iter_mut().zip(&saturated) {
+        if sat {
+            *acc += dt_s;
         }
     }
 }
