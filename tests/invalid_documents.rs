@@ -551,7 +551,200 @@ fn cases() -> Vec<Case> {
             "structure.motion",
             "at most 1000 segments",
         ),
+        // Disturbances (README, "Disturbances").
+        case(
+            "unknown field in disturbances",
+            Edit(|d| set(d, "/disturbances/wind", json!({}))),
+            "disturbances.wind",
+            "unknown field `wind`",
+        ),
+        case(
+            "unknown field in the current",
+            Edit(|d| set(d, "/disturbances/current/speed_mps", json!(1))),
+            "disturbances.current.speed_mps",
+            "unknown field `speed_mps`",
+        ),
+        case(
+            "seed is negative",
+            Edit(|d| set(d, "/disturbances/seed", json!(-1))),
+            "disturbances.seed",
+            "invalid value",
+        ),
+        case(
+            "seed is not an integer",
+            Edit(|d| set(d, "/disturbances/seed", json!(1.5))),
+            "disturbances.seed",
+            "invalid type",
+        ),
+        case(
+            "current velocity beyond f64 (JSON has no infinity)",
+            Text(|| {
+                let mut doc = base();
+                set(&mut doc, "/disturbances/current/velocity_mps", json!([123456789, 0, 0]));
+                serde_json::to_string(&doc).unwrap().replace("123456789", "1e999")
+            }),
+            "disturbances.current.velocity_mps[0]",
+            "number out of range",
+        ),
+        case(
+            "current velocity with two numbers",
+            Edit(|d| set(d, "/disturbances/current/velocity_mps", json!([0.5, 0]))),
+            "disturbances.current.velocity_mps",
+            "expected an array of length 3",
+        ),
+        case(
+            "random current with a negative std",
+            Edit(|d| {
+                set(d, "/disturbances/current/random/std_mps", json!([0.1, -0.1, 0]));
+                set(d, "/disturbances/current/random/time_constant_s", json!(300));
+            }),
+            "disturbances.current.random.std_mps[1]",
+            "≥ 0",
+        ),
+        case(
+            "random current with a zero time constant",
+            Edit(|d| {
+                set(d, "/disturbances/current/random/std_mps", json!([0.1, 0.1, 0]));
+                set(d, "/disturbances/current/random/time_constant_s", json!(0));
+            }),
+            "disturbances.current.random.time_constant_s",
+            "> 0",
+        ),
+        case(
+            "random current without a time constant",
+            Edit(|d| set(d, "/disturbances/current/random/std_mps", json!([0.1, 0.1, 0]))),
+            "disturbances.current.random.time_constant_s",
+            "missing field `time_constant_s`",
+        ),
+        case(
+            "initial dispersion with a negative std",
+            Edit(|d| {
+                set(d, "/disturbances/initial_dispersion/position_std_m", json!([1, 1, -0.5]))
+            }),
+            "disturbances.initial_dispersion.position_std_m[2]",
+            "≥ 0",
+        ),
+        case(
+            "initial dispersion of the attitude beyond the cap",
+            Edit(|d| {
+                set(d, "/disturbances/initial_dispersion/attitude_std_deg", json!([0, 45, 0]))
+            }),
+            "disturbances.initial_dispersion.attitude_std_deg[1]",
+            "at most 30",
+        ),
+        case(
+            "position fixes under open-loop control",
+            Edit(|d| set(d, "/disturbances/position_fix/std_m", json!(0.5))),
+            "disturbances.position_fix",
+            "only formation control",
+        ),
+        case(
+            "an acoustic link under open-loop control",
+            Edit(|d| set(d, "/disturbances/acoustic_link/period_s", json!(1.0))),
+            "disturbances.acoustic_link",
+            "only formation control",
+        ),
+        case(
+            "position fix with a negative std",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/disturbances/position_fix/std_m", json!(-0.5));
+            }),
+            "disturbances.position_fix.std_m",
+            "≥ 0",
+        ),
+        case(
+            "position fix std not a number",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/disturbances/position_fix/std_m", json!("half a metre"));
+            }),
+            "disturbances.position_fix.std_m",
+            "invalid type",
+        ),
+        case(
+            "acoustic link period zero",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/disturbances/acoustic_link/period_s", json!(0));
+            }),
+            "disturbances.acoustic_link.period_s",
+            "> 0",
+        ),
+        case(
+            "acoustic link period not a multiple of dt",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/disturbances/acoustic_link/period_s", json!(0.015));
+            }),
+            "disturbances.acoustic_link.period_s",
+            "whole multiple of dt_s",
+        ),
+        case(
+            "acoustic link latency negative",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/disturbances/acoustic_link/period_s", json!(1));
+                set(d, "/disturbances/acoustic_link/latency_s", json!(-0.5));
+            }),
+            "disturbances.acoustic_link.latency_s",
+            "≥ 0",
+        ),
+        case(
+            "acoustic link latency not a multiple of dt",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/disturbances/acoustic_link/period_s", json!(1));
+                set(d, "/disturbances/acoustic_link/latency_s", json!(0.505));
+            }),
+            "disturbances.acoustic_link.latency_s",
+            "whole multiple of dt_s",
+        ),
+        case(
+            "acoustic link with too many samples in flight",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/disturbances/acoustic_link/period_s", json!(0.01));
+                set(d, "/disturbances/acoustic_link/latency_s", json!(100));
+            }),
+            "disturbances.acoustic_link.latency_s",
+            "samples in flight",
+        ),
+        case(
+            "acoustic link with an unknown dead reckoning",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/disturbances/acoustic_link/period_s", json!(1));
+                set(d, "/disturbances/acoustic_link/dead_reckoning", json!("compass"));
+            }),
+            "disturbances.acoustic_link.dead_reckoning",
+            "unknown variant `compass`",
+        ),
+        case(
+            "acoustic link without a period",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/disturbances/acoustic_link/latency_s", json!(1));
+            }),
+            "disturbances.acoustic_link.period_s",
+            "missing field `period_s`",
+        ),
+        case(
+            "an acoustic link with the differentiated verification mode",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/control/derivatives", json!("differentiated"));
+                set(d, "/disturbances/acoustic_link/period_s", json!(1));
+            }),
+            "disturbances.acoustic_link",
+            "differentiated",
+        ),
     ]
+}
+
+/// The valid `paper-fig1` preset (formation control) as a JSON value.
+fn paper_fig1() -> Value {
+    serde_json::to_value(preset("paper-fig1").expect("preset paper-fig1")).expect("serializes")
 }
 
 /// `None` if `case` is refused with an error at its path; otherwise what went wrong.

@@ -33,6 +33,21 @@ pub fn rk4_step_carrying(
     act: &Actuators,
     dt_s: f64,
 ) -> (VehicleState, EulerTrig) {
+    rk4_step_carrying_copy::<0>(model, state, t1, act, dt_s)
+}
+
+/// [`rk4_step_carrying`], one copy of its machine code per `COPY`. The inliner inlines this
+/// large function into `World::step` only while it has few call sites; the step in a current
+/// calls copy 1, which leaves copy 0's call sites as they were (with one more, the still-water
+/// step kept a call and took 0.5 % more instructions, by cachegrind). Same code, same results.
+#[inline]
+pub(crate) fn rk4_step_carrying_copy<const COPY: u8>(
+    model: &VehicleModel,
+    state: &VehicleState,
+    t1: &EulerTrig,
+    act: &Actuators,
+    dt_s: f64,
+) -> (VehicleState, EulerTrig) {
     let h = dt_s;
     let k1 = model.state_dot_trig(state, t1, act);
     let s2 = axpy(state, 0.5 * h, &k1);

@@ -49,6 +49,8 @@ pub(super) struct FormationRun {
     link: Option<AcousticLink>,
     /// Scratch: `points` as the controller places them, at p̂ + (point − p).
     nav_points: Vec<Vector3<f64>>,
+    /// Scratch: with a link, the law at the true state and leader (for the frame).
+    truth: LawEval,
 }
 
 /// What one vehicle's control update gives the world.
@@ -90,6 +92,7 @@ impl FormationRun {
             clearances: Vec::with_capacity(n_obstacles),
             link,
             nav_points: Vec::with_capacity(n_obstacles),
+            truth: LawEval::default(),
         }
     }
 
@@ -168,24 +171,12 @@ impl FormationRun {
         }
 
         let trapped = vc.trapped;
-        let perceived = self.link.as_mut().map(|l| l.perceive(i, step, t_s, &p, &leader, water_m));
-        let (eval, true_eval) = match perceived {
-            None => (
-                evaluate(&self.config(&leader, trapped), plant, state, trig, &leader, &self.points),
-                None,
-            ),
-            Some((nav_leader, delta)) => {
-                let mut nav_state = *state;
-                for k in 0..3 {
-                    nav_state.eta[k] += delta[k];
-                }
-                self.nav_points.clear();
-                self.nav_points.extend(self.points.iter().map(|q| q + delta));
-                let cfg = self.config(&nav_leader, trapped);
-                let eval = evaluate(&cfg, plant, &nav_state, trig, &nav_leader, &self.nav_points);
-                let truth = evaluate(&cfg, plant, state, trig, &leader, &self.points);
-                (eval, Some(truth))
-            }
+        // With a link, the law acts on what the vehicle knows, and the frame gets the truth.
+        let eval = if self.link.is_some() {
+            self.evaluate_perceived(i, plant, state, trig, step, t_s, &leader, water_m)
+        } else {
+            let cfg = self.config(&leader, trapped);
+            evaluate(&cfg, plant, state, trig, &leader, &self.points)
         };
 
         let wanted = match self.spec.derivatives {
@@ -237,16 +228,45 @@ impl FormationRun {
             }
         }
 
-        VehicleUpdate {
-            wanted,
-            frame: frame_of(
-                true_eval.as_ref().unwrap_or(&eval),
-                &leader,
-                min_clearance,
-                vc.detected_mask,
-                vc.trapped,
-            ),
+        let mut frame = frame_of(&eval, &leader, min_clearance, vc.detected_mask, vc.trapped);
+        if self.link.is_some() {
+            frame =
+                frame_of(&self.truth, &leader, min_clearance, frame.detected_mask, frame.trapped);
         }
+        VehicleUpdate { wanted, frame }
+    }
+
+    /// The law on vehicle `i`'s perceived data (held leader, position estimate p̂ = p + δ,
+    /// sonar points moved by δ: the sonar measures relative to the vehicle), and on the truth.
+    /// Returns the former and keeps the latter in `self.truth`. Out of line: the link-free
+    /// update stays as compact as it was.
+    #[inline(never)]
+    #[allow(clippy::too_many_arguments)]
+    fn evaluate_perceived(
+        &mut self,
+        i: usize,
+        plant: &Plant,
+        state: &VehicleState,
+        trig: &EulerTrig,
+        step: u64,
+        t_s: f64,
+        leader: &LeaderMotion,
+        water_m: &Vector3<f64>,
+    ) -> LawEval {
+        let p = Vector3::new(state.eta[0], state.eta[1], state.eta[2]);
+        let link = self.link.as_mut().expect("called with a link");
+        let (nav_leader, delta) = link.perceive(i, step, t_s, &p, leader, water_m);
+        let mut nav_state = *state;
+        for k in 0..3 {
+            nav_state.eta[k] += delta[k];
+        }
+        self.nav_points.clear();
+        self.nav_points.extend(self.points.iter().map(|q| q + delta));
+        let trapped = self.vehicles[i].trapped;
+        let cfg = self.config(&nav_leader, trapped);
+        let eval = evaluate(&cfg, plant, &nav_state, trig, &nav_leader, &self.nav_points);
+        self.truth = evaluate(&cfg, plant, state, trig, leader, &self.points);
+        eval
     }
 
     fn config<'a>(&'a self, leader: &LeaderMotion, trapped: bool) -> LawConfig<'a> {

@@ -404,11 +404,22 @@ impl World {
         }
         self.events.clear();
         let dt = self.dt_s;
-        if let Some(mut water) = self.water.take() {
-            self.step_in_water(&mut water);
-            self.water = Some(water);
-            return self.finish_step();
+        if self.water.is_some() {
+            self.step_in_water();
+        } else {
+            self.step_still_water();
         }
+        // k·dt, not a running sum, so that times do not drift.
+        self.frame.t_s = self.frame.step as f64 * dt;
+        self.check_divergence_and_peaks()?;
+        self.update_commands();
+        Ok(&self.frame)
+    }
+
+    /// [`Self::step`]'s integration in still water: every vehicle's (η, ν) by one RK4 step.
+    #[inline(always)]
+    fn step_still_water(&mut self) {
+        let dt = self.dt_s;
         for (((vf, plant), stats), trig) in self
             .frame
             .vehicles
@@ -426,24 +437,20 @@ impl World {
         if self.frame.step.is_multiple_of(TRIG_REFRESH_STEPS) {
             self.refresh_trig();
         }
-        self.finish_step()
-    }
-
-    /// Time, divergence screen and the next commands: the end of every step.
-    #[inline]
-    fn finish_step(&mut self) -> Result<&Frame, SimError> {
-        let dt = self.dt_s;
-        // k·dt, not a running sum, so that times do not drift.
-        self.frame.t_s = self.frame.step as f64 * dt;
-        self.check_divergence_and_peaks()?;
-        self.update_commands();
-        Ok(&self.frame)
     }
 
     /// [`Self::step`]'s integration in a current: every vehicle's (η, ν_r) through the water
     /// held at its value at t (`disturbance::current`), then the water moves on, then ν over
     /// ground from ν_r and the current at t + dt.
-    fn step_in_water(&mut self, water: &mut Water) {
+    #[inline(never)]
+    fn step_in_water(&mut self) {
+        let Some(mut water) = self.water.take() else { return };
+        self.step_in_water_with(&mut water);
+        self.water = Some(water);
+    }
+
+    #[inline(always)]
+    fn step_in_water_with(&mut self, water: &mut Water) {
         let dt = self.dt_s;
         let v_c = water.current.velocity_mps();
         for ((((vf, plant), stats), trig), nu_r) in self
@@ -560,7 +567,6 @@ impl World {
         let t_s = self.frame.t_s;
         let step = self.frame.step;
         let record = self.is_record_step();
-        let water_m = self.water.as_ref().map_or(Vector3::zeros(), |w| w.current.displacement_m());
         match &mut self.controller {
             Controller::OpenLoop(ol) => {
                 let wanted = ol.command_at(t_s);
@@ -578,6 +584,8 @@ impl World {
             }
             Controller::Formation(run) => {
                 let metrics = self.metrics.as_mut().expect("formation runs keep metrics");
+                let water_m =
+                    self.water.as_ref().map_or(Vector3::zeros(), |w| w.current.displacement_m());
                 for (vehicle, ((vf, plant), trig)) in
                     self.frame.vehicles.iter_mut().zip(&self.plants).zip(&self.trig).enumerate()
                 {
