@@ -47,11 +47,9 @@ mod tests {
         for vehicle in 0..n {
             let mut s = VehicleState::default();
             disperse(&mut s, &spec, 11, vehicle);
-            for k in 0..6 {
-                sum_sq[k] += s.eta[k] * s.eta[k];
-            }
-            for k in 0..3 {
-                sum_sq[6 + k] += s.nu[k] * s.nu[k];
+            let components = s.eta.iter().chain(s.nu.iter().take(3));
+            for (acc, x) in sum_sq.iter_mut().zip(components) {
+                *acc += x * x;
             }
         }
         let expected = [

@@ -14,7 +14,7 @@
 //! the vehicles know: sampled, late, noisy), `dispersion` (initial states).
 //!
 //! Randomness is seeded (`disturbances.seed`) and split into independent streams, one per
-//! purpose and vehicle ([`rng_stream`]), so that turning one disturbance on never changes the
+//! purpose and vehicle (`rng_stream`), so that turning one disturbance on never changes the
 //! draws of another.
 //!
 //! [Fossen2011]: T. I. Fossen, *Handbook of Marine Craft Hydrodynamics and Motion Control*,

@@ -276,7 +276,8 @@ impl World {
             {
                 disperse(&mut state, spec, d.seed, i);
                 let limit = scenario.divergence.max_pitch_deg.to_radians();
-                if !(state.eta[4].abs() < limit) {
+                // Not finite (cannot be, validated) or beyond the bound.
+                if state.eta[4].abs().partial_cmp(&limit) != Some(std::cmp::Ordering::Less) {
                     return Err(ScenarioError::single(
                         "disturbances.initial_dispersion.attitude_std_deg",
                         format!(
