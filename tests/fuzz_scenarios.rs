@@ -211,6 +211,23 @@ const EXTRA_KEYS: &[&str] = &[
     "zeta",
     "potential",
     "gains",
+    "disturbances",
+    "seed",
+    "current",
+    "velocity_mps",
+    "random",
+    "std_mps",
+    "time_constant_s",
+    "position_fix",
+    "std_m",
+    "acoustic_link",
+    "period_s",
+    "latency_s",
+    "dead_reckoning",
+    "initial_dispersion",
+    "position_std_m",
+    "attitude_std_deg",
+    "velocity_std_mps",
 ];
 
 /// Fields of a scenario's top level (a missing one is reported at its own name).
@@ -228,6 +245,7 @@ const ROOT_FIELDS: &[&str] = &[
     "sonar",
     "plant",
     "divergence",
+    "disturbances",
 ];
 
 /// Keys that are not field names: empty, path syntax, control characters, unicode.
@@ -1000,10 +1018,51 @@ fn perturb() -> BoxedStrategy<Doc> {
                     }
                 }
             }
+            if rng.unit() < 0.5 {
+                doc["disturbances"] = random_disturbances(&mut rng, formation);
+            }
             perturb_numbers(&mut doc, &mut rng, rate);
             Doc { text: doc.to_string() }
         })
         .boxed()
+}
+
+/// A `disturbances` object with each part present at random, its numbers in plausible ranges
+/// (the link's period and latency as multiples of 0.01 s, the presets' dt); `perturb_numbers`
+/// then pushes some of them out of range.
+fn random_disturbances(rng: &mut SplitMix, formation: bool) -> Value {
+    let mut d = Map::new();
+    let mut u = |lo: f64, hi: f64| lo + (hi - lo) * rng.unit();
+    d.insert("seed".into(), json!((u(0.0, 1e6)) as u64));
+    if u(0.0, 1.0) < 0.6 {
+        let mut current = json!({"velocity_mps": [u(-1.0, 1.0), u(-1.0, 1.0), u(-0.1, 0.1)]});
+        if u(0.0, 1.0) < 0.5 {
+            current["random"] = json!({"std_mps": [u(0.0, 0.2), u(0.0, 0.2), 0.0], "time_constant_s": u(1.0, 600.0)});
+        }
+        d.insert("current".into(), current);
+    }
+    if formation && u(0.0, 1.0) < 0.5 {
+        d.insert("position_fix".into(), json!({"std_m": u(0.0, 2.0)}));
+    }
+    if formation && u(0.0, 1.0) < 0.5 {
+        let period = (u(1.0, 200.0) as u64) as f64 * 0.01;
+        let latency = (u(0.0, 300.0) as u64) as f64 * 0.01;
+        let modes = ["ground_velocity", "water_velocity", "none"];
+        let mode = modes[(u(0.0, 3.0) as usize).min(2)];
+        d.insert(
+            "acoustic_link".into(),
+            json!({"period_s": period, "latency_s": latency, "dead_reckoning": mode}),
+        );
+    }
+    if u(0.0, 1.0) < 0.5 {
+        d.insert(
+            "initial_dispersion".into(),
+            json!({"position_std_m": [u(0.0, 3.0), u(0.0, 3.0), u(0.0, 1.0)],
+                   "attitude_std_deg": [u(0.0, 5.0), u(0.0, 5.0), u(0.0, 20.0)],
+                   "velocity_std_mps": [u(0.0, 0.3), 0.0, 0.0]}),
+        );
+    }
+    Value::Object(d)
 }
 
 // ---- `hostile`: size attacks ----
