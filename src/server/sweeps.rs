@@ -215,8 +215,9 @@ pub enum ResultsFormat {
 pub struct ResultsParams {
     /// `csv` (default) or `json`.
     pub format: Option<ResultsFormat>,
-    /// JSON only: skip the first `since` rows to finish (the last page's `next_since`).
-    #[param(minimum = 0)]
+    /// JSON only: skip the first `since` rows to finish (the last page's `next_since`; at
+    /// most 10⁹).
+    #[param(minimum = 0, maximum = 1_000_000_000)]
     pub since: Option<u64>,
     /// JSON only: page size (default 1000, at most 10 000).
     #[param(minimum = 1, maximum = 10000)]
@@ -242,6 +243,9 @@ pub async fn get_results(
     let limit = q.limit.unwrap_or(1000);
     if limit == 0 || limit > 10_000 {
         return Err(ApiError::BadRequest("`limit` must be in 1..=10000".into()));
+    }
+    if q.since.is_some_and(|s| s > 1_000_000_000) {
+        return Err(ApiError::BadRequest("`since` must be in 0..=1000000000".into()));
     }
     match q.format.unwrap_or_default() {
         ResultsFormat::Csv => {

@@ -174,7 +174,7 @@ impl RunStore for SqliteStore {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
         let id = id.to_string();
-        tx.execute(
+        let updated = tx.execute(
             "UPDATE sessions SET status = ?2, reason = ?3, step = ?4, started_unix_s = ?5,
                  finished_unix_s = ?6, wall_s = ?7, summary_json = ?8 WHERE id = ?1",
             params![
@@ -188,6 +188,10 @@ impl RunStore for SqliteStore {
                 end.summary_json,
             ],
         )?;
+        if updated == 0 {
+            // Deleted while it ran (DELETE of a live session): nothing is left to end.
+            return Ok(());
+        }
         tx.execute(
             "INSERT OR REPLACE INTO runs (session_id, n_frames, trajectory, events_json, events_dropped)
              VALUES (?1, ?2, ?3, ?4, ?5)",
@@ -511,6 +515,17 @@ mod tests {
         let n: i64 =
             store.conn().query_row("SELECT count(*) FROM sweep_rows", [], |r| r.get(0)).unwrap();
         assert_eq!(n, 0, "rows go with their sweep");
+    }
+
+    #[test]
+    fn the_end_of_a_session_deleted_while_it_ran_is_not_an_error() {
+        let (store, _) = temp_store();
+        let id = admit(&store, 0);
+        store.mark_running(&id, 2.0).unwrap();
+        store.delete(&id).unwrap();
+        store.finish(&id, &end(SessionStatus::Cancelled, 10)).unwrap();
+        assert!(store.recover().unwrap().is_empty());
+        assert!(store.load_run(&id).unwrap().is_none());
     }
 
     #[test]
