@@ -23,7 +23,9 @@ ana   ana-0123456789abcdef
 ben   ben-0123456789abcdef
 root  root-0123456789abcdef  admin
 cap   cap-0123456789abcdef   max_active=1 max_vehicles=2 max_steps=100000
+sw    sw-0123456789abcdef    max_steps=5000 max_sweep_variants=10
 ";
+const SWEEPER: &str = "sw-0123456789abcdef";
 
 /// A small open-loop scenario; `paced` runs it at real time (it stays running for a while).
 fn turn(n_vehicles: usize, paced: bool) -> Value {
@@ -406,5 +408,54 @@ async fn a_users_queued_sessions_are_capped() {
     assert!(body["detail"].as_str().unwrap().contains("1 sessions queued"), "{body}");
     // Another user may still queue.
     s.submit(ANA, &turn(1, true)).await;
+    s.stop().await;
+}
+
+#[tokio::test]
+async fn a_users_sweeps_are_held_to_their_caps_and_hidden_from_others() {
+    let s = TestServer::with_auth().await;
+    // Steps: the 100 s variant (10 000 steps) is beyond the user's 5000 and gets an invalid
+    // row; the 10 s one runs.
+    let doc = json!({"base": "remus-turn", "vary": [{"path": "duration_s", "values": [10, 100]}]});
+    let r = s.call("post", "/api/v1/sweeps", Some(SWEEPER), Some(&doc)).await;
+    assert_eq!(r.status(), 201);
+    let id = r.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    let info = loop {
+        let r = s.call("get", &format!("/api/v1/sweeps/{id}"), Some(SWEEPER), None).await;
+        let info: Value = r.json().await.unwrap();
+        if info["status"] == "completed" || std::time::Instant::now() > deadline {
+            break info;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    };
+    assert_eq!(
+        (info["completed"].as_u64(), info["invalid"].as_u64()),
+        (Some(1), Some(1)),
+        "{info}"
+    );
+    let r = s
+        .call("get", &format!("/api/v1/sweeps/{id}/results?format=json"), Some(SWEEPER), None)
+        .await;
+    let rows: Value = r.json().await.unwrap();
+    let invalid = rows["rows"].as_array().unwrap().iter().find(|r| r["variant"] == 1).unwrap();
+    assert_eq!(invalid["status"], "invalid");
+    assert!(invalid["reason"].as_str().unwrap().contains("5000"), "{invalid}");
+    // Variants of live sweeps: 20 alone is beyond the user's 10.
+    let big = json!({"base": "remus-turn", "vary": [{"path": "duration_s", "values": [1]},
+        {"path": "vehicles[0].initial.position_m[0]", "uniform": [0, 1]}], "samples": 20});
+    let r = s.call("post", "/api/v1/sweeps", Some(SWEEPER), Some(&big)).await;
+    let body = assert_problem(r, 429, "quota-exceeded").await;
+    assert!(body["detail"].as_str().unwrap().contains("at most 10"), "{body}");
+    // Another user sees none of it.
+    for path in [format!("/api/v1/sweeps/{id}"), format!("/api/v1/sweeps/{id}/results")] {
+        let r = s.call("get", &path, Some(BEN), None).await;
+        assert_problem(r, 404, "not-found").await;
+    }
+    let r = s.call("get", "/api/v1/sweeps", Some(BEN), None).await;
+    assert_eq!(r.json::<Value>().await.unwrap()["sweeps"], json!([]));
+    let r =
+        s.call("post", &format!("/api/v1/sweeps/{id}/variants/0/session"), Some(BEN), None).await;
+    assert_problem(r, 404, "not-found").await;
     s.stop().await;
 }

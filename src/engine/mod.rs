@@ -781,13 +781,15 @@ impl Engine {
 
     /// Admits a validated sweep (stored first, with a durable store); its variants run when no
     /// session is ready. A database write: call it off the async threads.
+    /// `limits` are what every variant is validated against (at most the engine's own).
     pub fn submit_sweep(
         &self,
         sweep: crate::sim::sweep::Sweep,
         document: Arc<str>,
         owner: Option<String>,
+        limits: Limits,
     ) -> Result<Arc<SweepJob>, SweepError> {
-        self.inner.submit_sweep(sweep, document, owner)
+        self.inner.submit_sweep(sweep, document, owner, limits)
     }
 
     /// The sweep with this id.

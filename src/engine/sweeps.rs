@@ -7,6 +7,7 @@
 //! 10 000 variants holds one base document, its rows, and a world per variant being run.
 
 use super::{EngineInner, lock};
+use crate::sim::scenario::Limits;
 use crate::sim::sweep::{Sweep, VariantOutcome, VariantRun, VariantStatus};
 use crate::store::{NewSweep, StoreError, StoredRow};
 use serde::{Deserialize, Serialize};
@@ -95,6 +96,9 @@ pub struct SweepJob {
     pub sweep: Sweep,
     /// Creation time [s since the Unix epoch].
     pub created_unix_s: f64,
+    /// Caps every variant is validated against: the engine's, tightened by the submitter's
+    /// own (a variant beyond them gets an `invalid` row).
+    pub limits: Limits,
     cancel: AtomicBool,
     state: Mutex<SweepState>,
 }
@@ -121,6 +125,7 @@ impl SweepJob {
         document: Arc<str>,
         sweep: Sweep,
         created_unix_s: f64,
+        limits: Limits,
     ) -> Self {
         let words = sweep.total().div_ceil(64) as usize;
         Self {
@@ -129,6 +134,7 @@ impl SweepJob {
             document,
             sweep,
             created_unix_s,
+            limits,
             cancel: AtomicBool::new(false),
             state: Mutex::new(SweepState {
                 status: SweepStatus::Queued,
@@ -304,6 +310,7 @@ impl EngineInner {
         sweep: Sweep,
         document: Arc<str>,
         owner: Option<String>,
+        limits: Limits,
     ) -> Result<Arc<SweepJob>, SweepError> {
         if self.closing.load(Ordering::Relaxed) {
             return Err(SweepError::ShuttingDown);
@@ -313,7 +320,7 @@ impl EngineInner {
             return Err(SweepError::TooMany(live));
         }
         let created = super::durable::unix_s(std::time::SystemTime::now());
-        let job = Arc::new(SweepJob::new(Uuid::new_v4(), owner, document, sweep, created));
+        let job = Arc::new(SweepJob::new(Uuid::new_v4(), owner, document, sweep, created, limits));
         if let Some(store) = &self.durable {
             store.insert_sweep(&NewSweep {
                 id: job.id,
@@ -350,7 +357,9 @@ impl EngineInner {
                     continue;
                 }
             };
-            let job = SweepJob::new(s.id, s.owner, s.document.into(), sweep, s.created_unix_s);
+            // The submitter's own caps are not stored: a resumed sweep runs under the engine's.
+            let job =
+                SweepJob::new(s.id, s.owner, s.document.into(), sweep, s.created_unix_s, *limits);
             for r in s.rows {
                 let row: VariantOutcome = serde_json::from_str(&r.row_json)
                     .map_err(|e| StoreError::Corrupt(format!("sweep row: {e}")))?;
@@ -465,7 +474,7 @@ pub(crate) fn run_variant(engine: &EngineInner, job: Arc<SweepJob>, work: Work, 
     if first {
         engine.store_sweep_status(&job, SweepStatus::Running);
     }
-    let limits = &engine.config.limits;
+    let limits = &job.limits;
     let mut run = match work {
         Work::Resumed(run) => *run,
         Work::New(k) => {

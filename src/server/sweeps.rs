@@ -157,7 +157,18 @@ pub async fn create_sweep(
         check_scenario_limits(&caller, &first)?;
         check_sweep_limits(&state, &caller, &sweep)?;
         let document: Arc<str> = String::from_utf8_lossy(&body).into();
-        Ok(engine.submit_sweep(sweep, document, caller.owner())?)
+        // Later variants may differ in steps or vehicles (a swept duration_s): each is held
+        // to the caller's caps too, and one beyond them gets an `invalid` row.
+        let mine = caller.limits();
+        let limits = crate::sim::scenario::Limits {
+            max_steps: mine
+                .max_steps
+                .map_or(config.limits.max_steps, |m| m.min(config.limits.max_steps)),
+            max_vehicles: mine
+                .max_vehicles
+                .map_or(config.limits.max_vehicles, |m| m.min(config.limits.max_vehicles)),
+        };
+        Ok(engine.submit_sweep(sweep, document, caller.owner(), limits)?)
     })
     .await??;
     let info = SweepInfo::of(&job);
