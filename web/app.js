@@ -5,6 +5,7 @@ import { Run, loadRun } from './run.js';
 import { ChartSet, buildLayout, colour, composeCanvas, downloadCanvas } from './charts.js';
 import { createView, ned } from './view3d.js';
 import { initSweeps } from './sweeps.js';
+import { showProblem as renderProblem } from './problem.js';
 
 const API = '/api/v1';
 const ENDED = ['completed', 'cancelled', 'failed'];
@@ -81,27 +82,7 @@ document.addEventListener('click', async (ev) => {
 });
 
 function showProblem(problem, status) {
-  el.errors.className = 'errors';
-  el.errors.replaceChildren();
-  const head = document.createElement('p');
-  head.style.margin = '0';
-  head.textContent = `${status}: ${problem?.detail ?? problem?.title ?? 'request failed'}`;
-  el.errors.append(head);
-  const errs = problem?.errors ?? [];
-  if (errs.length) {
-    const ul = document.createElement('ul');
-    ul.className = 'error-list';
-    for (const e of errs) {
-      const li = document.createElement('li');
-      const code = document.createElement('code');
-      code.className = 'error-path';
-      code.textContent = e.path || '(document)';
-      li.append(code, document.createTextNode(': ' + e.message));
-      ul.append(li);
-    }
-    el.errors.append(ul);
-  }
-  el.scenario.setAttribute('aria-invalid', 'true');
+  renderProblem(el.errors, el.scenario, problem, status);
 }
 
 function showOk(text) {

@@ -4,6 +4,7 @@
 // column (uPlot, points only) and a heatmap of a metric's mean over two grid columns (canvas).
 // A row or a point opens its variant as a session in the live view.
 import uPlot from './vendor/uplot/uPlot.esm.js';
+import { showProblem as renderProblem } from './problem.js';
 
 const API = '/api/v1';
 const ENDED = ['completed', 'cancelled'];
@@ -122,26 +123,7 @@ export function initSweeps({ api, openSession, setStatus }) {
   }
 
   function showProblem(problem, status) {
-    clearErrors();
-    const head = document.createElement('p');
-    head.style.margin = '0';
-    head.textContent = `${status}: ${problem?.detail ?? problem?.title ?? 'request failed'}`;
-    el.errors.append(head);
-    const errs = problem?.errors ?? [];
-    if (errs.length) {
-      const ul = document.createElement('ul');
-      ul.className = 'error-list';
-      for (const e of errs) {
-        const li = document.createElement('li');
-        const code = document.createElement('code');
-        code.className = 'error-path';
-        code.textContent = e.path || '(document)';
-        li.append(code, document.createTextNode(': ' + e.message));
-        ul.append(li);
-      }
-      el.errors.append(ul);
-    }
-    el.doc.setAttribute('aria-invalid', 'true');
+    renderProblem(el.errors, el.doc, problem, status);
   }
 
   el.submit.addEventListener('click', async () => {
