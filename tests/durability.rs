@@ -5,68 +5,19 @@
 use futures_util::StreamExt;
 use serde_json::{Value, json};
 use shoal::sim::scenario::preset;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 use tokio_tungstenite::tungstenite::Message;
 
-/// A `shoal serve` process on a free port over `data_dir`.
-struct Served {
-    child: Child,
-    base: String,
-    http: reqwest::Client,
-}
+mod common;
+use common::Served;
 
 impl Served {
-    fn start(data_dir: &Path, extra: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_shoal"))
-            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "2", "--data-dir"])
-            .arg(data_dir)
-            .args(extra)
-            .env("RUST_LOG", "warn")
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("start shoal serve");
-        // The server prints `shoal: listening on http://ADDR` once it accepts connections.
-        let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
-        let base = loop {
-            let line = lines.next().expect("the server exited before listening").unwrap();
-            if let Some(url) = line.strip_prefix("shoal: listening on ") {
-                break url.to_string();
-            }
-        };
-        // Keep draining stderr so the server never blocks on a full pipe.
-        std::thread::spawn(move || for _ in lines {});
-        Self { child, base, http: reqwest::Client::new() }
-    }
-
-    /// SIGTERM, then wait for a clean exit.
-    fn stop(mut self) {
-        let pid = self.child.id().to_string();
-        assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
-        let status = self.child.wait().unwrap();
-        assert!(status.success(), "shoal serve exited with {status}");
-    }
-
-    /// SIGKILL: no chance to write anything more.
-    fn kill_9(mut self) {
-        self.child.kill().unwrap();
-        let _ = self.child.wait();
-    }
-
-    async fn get(&self, path: &str) -> reqwest::Response {
-        self.http.get(format!("{}{path}", self.base)).send().await.unwrap()
-    }
-
     async fn get_bytes(&self, path: &str) -> Vec<u8> {
         let r = self.get(path).await;
         assert_eq!(r.status(), 200, "GET {path}");
         r.bytes().await.unwrap().to_vec()
-    }
-
-    async fn post(&self, path: &str, body: &Value) -> reqwest::Response {
-        self.http.post(format!("{}{path}", self.base)).json(body).send().await.unwrap()
     }
 
     async fn submit(&self, doc: &Value) -> String {

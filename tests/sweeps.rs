@@ -4,54 +4,18 @@
 //! must survive `kill -9`.
 
 use serde_json::{Value, json};
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-struct Served {
-    child: Child,
-    base: String,
-    http: reqwest::Client,
-}
+mod common;
+use common::Served;
 
 impl Served {
-    fn start(data_dir: &Path) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_shoal"))
-            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "2", "--data-dir"])
-            .arg(data_dir)
-            .env("RUST_LOG", "warn")
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("start shoal serve");
-        let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
-        let base = loop {
-            let line = lines.next().expect("the server exited before listening").unwrap();
-            if let Some(url) = line.strip_prefix("shoal: listening on ") {
-                break url.to_string();
-            }
-        };
-        std::thread::spawn(move || for _ in lines {});
-        Self { child, base, http: reqwest::Client::new() }
-    }
-
-    fn kill_9(mut self) {
-        self.child.kill().unwrap();
-        let _ = self.child.wait();
-    }
-
-    async fn get(&self, path: &str) -> reqwest::Response {
-        self.http.get(format!("{}{path}", self.base)).send().await.unwrap()
-    }
-
     async fn json(&self, path: &str) -> Value {
         let r = self.get(path).await;
         assert_eq!(r.status(), 200, "GET {path}");
         r.json().await.unwrap()
-    }
-
-    async fn post(&self, path: &str, body: &Value) -> reqwest::Response {
-        self.http.post(format!("{}{path}", self.base)).json(body).send().await.unwrap()
     }
 
     async fn submit(&self, doc: &Value) -> String {
@@ -71,13 +35,6 @@ impl Served {
             assert!(Instant::now() < deadline, "timed out waiting on {path}: {v}");
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
-    }
-}
-
-impl Drop for Served {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 
@@ -127,7 +84,7 @@ async fn the_services_results_are_the_clis_and_any_variant_replays_as_a_session(
     assert_eq!(cli_summary["completed"], 6);
     assert_eq!(cli_csv.lines().count(), 7, "header + 6 rows");
 
-    let served = Served::start(&dir.join("data"));
+    let served = Served::start(&dir.join("data"), &[]);
     let id = served.submit(&doc).await;
     let info =
         served.wait_for(&format!("/api/v1/sweeps/{id}"), |v| v["status"] == "completed").await;
@@ -186,7 +143,7 @@ async fn the_services_results_are_the_clis_and_any_variant_replays_as_a_session(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_requests_get_clear_errors() {
     let dir = temp_dir("errors");
-    let served = Served::start(&dir.join("data"));
+    let served = Served::start(&dir.join("data"), &[]);
     let bad = json!({"base": "paper-fig1", "vary": [{"path": "control.gainz.k_R", "values": [1]}]});
     let r = served.post("/api/v1/sweeps", &bad).await;
     assert_eq!(r.status(), 422);
@@ -221,7 +178,7 @@ async fn bad_requests_get_clear_errors() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cancel_stops_new_variants_at_once_and_sessions_go_first() {
     let dir = temp_dir("cancel");
-    let served = Served::start(&dir.join("data"));
+    let served = Served::start(&dir.join("data"), &[]);
     let id = served.submit(&small_sweep(60.0, 100)).await; // 200 variants, ~5 s of work
     let path = format!("/api/v1/sweeps/{id}");
     served.wait_for(&path, |v| v["done"].as_u64() >= Some(4)).await;
@@ -262,14 +219,14 @@ async fn a_sweep_carries_on_after_kill_9_with_every_variant_once() {
     let doc = small_sweep(60.0, 100); // 200 variants, ~2 s of work on 2 cores
     let (cli_csv, _) = cli_sweep(&doc, &dir);
     let data = dir.join("data");
-    let served = Served::start(&data);
+    let served = Served::start(&data, &[]);
     let id = served.submit(&doc).await;
     let path = format!("/api/v1/sweeps/{id}");
     let before = served.wait_for(&path, |v| v["done"].as_u64() >= Some(5)).await;
     assert_eq!(before["status"], "running");
     served.kill_9();
 
-    let served = Served::start(&data);
+    let served = Served::start(&data, &[]);
     let resumed = served.json(&path).await;
     let done = resumed["done"].as_u64().unwrap();
     assert!((5..200).contains(&done), "the stored rows come back ({done}), the rest is to do");
