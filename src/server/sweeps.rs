@@ -49,6 +49,19 @@ impl utoipa::PartialSchema for SweepDocument {
 
 impl ToSchema for SweepDocument {}
 
+/// The text of path parameter `name` (`{id}`, `{k}`).
+async fn path_param<S: Send + Sync>(
+    parts: &mut Parts,
+    state: &S,
+    name: &str,
+) -> Result<String, ApiError> {
+    let axum::extract::Path(raw) =
+        axum::extract::Path::<Vec<(String, String)>>::from_request_parts(parts, state)
+            .await
+            .map_err(|e| ApiError::BadRequest(format!("bad path: {}", e.body_text())))?;
+    Ok(raw.into_iter().find(|(k, _)| k == name).map(|(_, v)| v).unwrap_or_default())
+}
+
 /// The `{id}` of a sweep route.
 pub struct SweepId(pub Uuid);
 
@@ -56,14 +69,10 @@ impl<S: Send + Sync> FromRequestParts<S> for SweepId {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
-        let axum::extract::Path(raw) =
-            axum::extract::Path::<Vec<(String, String)>>::from_request_parts(parts, state)
-                .await
-                .map_err(|e| ApiError::BadRequest(format!("bad path: {}", e.body_text())))?;
-        let id = raw.iter().find(|(k, _)| k == "id").map(|(_, v)| v.as_str()).unwrap_or("");
-        Uuid::parse_str(id)
+        let id = path_param(parts, state, "id").await?;
+        Uuid::parse_str(&id)
             .map(Self)
-            .map_err(|_| ApiError::NotFound(format!("no sweep `{}`", truncate(id))))
+            .map_err(|_| ApiError::NotFound(format!("no sweep `{}`", truncate(&id))))
     }
 }
 
@@ -74,12 +83,10 @@ impl<S: Send + Sync> FromRequestParts<S> for VariantNo {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
-        let axum::extract::Path(raw) =
-            axum::extract::Path::<Vec<(String, String)>>::from_request_parts(parts, state)
-                .await
-                .map_err(|e| ApiError::BadRequest(format!("bad path: {}", e.body_text())))?;
-        let k = raw.iter().find(|(k, _)| k == "k").map(|(_, v)| v.as_str()).unwrap_or("");
-        k.parse().map(Self).map_err(|_| ApiError::NotFound(format!("no variant `{}`", truncate(k))))
+        let k = path_param(parts, state, "k").await?;
+        k.parse()
+            .map(Self)
+            .map_err(|_| ApiError::NotFound(format!("no variant `{}`", truncate(&k))))
     }
 }
 
