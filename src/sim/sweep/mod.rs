@@ -320,13 +320,7 @@ impl Sweep {
         let stream = if self.common_random_numbers { sample } else { k };
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         rng.set_stream(stream);
-        // Grid coordinates, first axis slowest.
-        let mut coords = vec![0u64; self.grid_dims.len()];
-        let mut rest = grid;
-        for (c, &d) in coords.iter_mut().zip(&self.grid_dims).rev() {
-            *c = rest % d;
-            rest /= d;
-        }
+        let coords = self.grid_coords(grid);
         let mut document = self.base.clone();
         let mut values = Vec::with_capacity(self.columns.len());
         let mut grid_axis = 0;
@@ -369,13 +363,22 @@ impl Sweep {
 
     /// The grid values of grid point `g`, one per grid axis (the grid part of the columns).
     pub fn grid_values(&self, g: u64) -> Vec<f64> {
-        self.variant(g * self.samples)
-            .values
-            .iter()
-            .zip(self.column_is_grid())
-            .filter(|(_, is)| *is)
-            .map(|(v, _)| *v)
-            .collect()
+        let grids = self.axes.iter().filter_map(|a| match &a.draw {
+            Draw::Grid(v) => Some(v),
+            _ => None,
+        });
+        grids.zip(self.grid_coords(g)).map(|(v, c)| v[c as usize]).collect()
+    }
+
+    /// Grid point `g`'s index along each grid axis, the first axis varying slowest.
+    fn grid_coords(&self, g: u64) -> Vec<u64> {
+        let mut coords = vec![0u64; self.grid_dims.len()];
+        let mut rest = g;
+        for (c, &d) in coords.iter_mut().zip(&self.grid_dims).rev() {
+            *c = rest % d;
+            rest /= d;
+        }
+        coords
     }
 
     /// Whether each column comes from a grid axis.

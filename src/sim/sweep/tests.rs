@@ -41,6 +41,9 @@ fn a_grid_is_the_product_of_its_axes_first_axis_slowest() {
         // Everything else is the base's.
         assert_eq!(v.document["structure"], s.base()["structure"]);
     }
+    // With one sample per grid point, grid point k is variant k.
+    assert_eq!(s.grid_values(3), [1.0, 25.0]);
+    assert_eq!(s.grid_values(4), [1.7, 15.0]);
 }
 
 #[test]
