@@ -103,9 +103,15 @@ pub async fn create_session(
     })
     .await??;
     let info = info(&session, false);
-    let location = HeaderValue::from_str(&info.links.self_)
+    let location = info.links.self_.clone();
+    created(&location, info)
+}
+
+/// `201 Created` with `Location: location` and `body` as JSON (a new session or sweep).
+pub(super) fn created(location: &str, body: impl serde::Serialize) -> Result<Response, ApiError> {
+    let location = HeaderValue::from_str(location)
         .map_err(|e| ApiError::Internal(format!("location header: {e}")))?;
-    Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(info)).into_response())
+    Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(body)).into_response())
 }
 
 /// Paging and filter of the session list.

@@ -5,14 +5,16 @@ use super::AppState;
 use super::auth::Caller;
 use super::error::ApiError;
 use super::extract::{ApiQuery, Body, truncate};
-use super::routes::{ScenarioDocument, blocking, check_scenario_limits, check_session_limits};
+use super::routes::{
+    ScenarioDocument, blocking, check_scenario_limits, check_session_limits, created,
+};
 use crate::engine::SweepJob;
 use crate::sim::sweep::{Sweep, aggregate, aggregate_by_grid, parse_sweep};
 use crate::wire::{Problem, SessionInfo, SweepAggregates, SweepInfo, SweepList, SweepRows};
 use axum::Json;
 use axum::extract::{FromRequestParts, State};
 use axum::http::request::Parts;
-use axum::http::{HeaderValue, StatusCode, header};
+use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 use std::sync::Arc;
@@ -179,9 +181,8 @@ pub async fn create_sweep(
     })
     .await??;
     let info = SweepInfo::of(&job);
-    let location = HeaderValue::from_str(&info.links.self_)
-        .map_err(|e| ApiError::Internal(format!("location header: {e}")))?;
-    Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(info)).into_response())
+    let location = info.links.self_.clone();
+    created(&location, info)
 }
 
 /// List sweeps, newest first.
@@ -420,7 +421,6 @@ pub async fn create_variant_session(
     })
     .await??;
     let info = SessionInfo::from_view(&session.view(), false);
-    let location = HeaderValue::from_str(&info.links.self_)
-        .map_err(|e| ApiError::Internal(format!("location header: {e}")))?;
-    Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(info)).into_response())
+    let location = info.links.self_.clone();
+    created(&location, info)
 }
