@@ -11,6 +11,7 @@
 // style asks; rustdoc would read them as links.
 #![allow(rustdoc::broken_intra_doc_links)]
 
+pub mod cluster;
 pub mod engine;
 pub mod run;
 pub mod server;

@@ -70,14 +70,39 @@ enum Command {
     /// Run the simulation service (REST + WebSocket) until SIGINT or SIGTERM.
     Serve {
         /// Address to listen on.
-        #[arg(long, default_value = "127.0.0.1:8080")]
+        #[arg(long, env = "SHOAL_BIND", default_value = "127.0.0.1:8080")]
         bind: std::net::SocketAddr,
         /// Directory of the session store (SQLite, `DIR/shoal.db`): sessions survive restarts.
-        #[arg(long, default_value = "data")]
+        /// Role `all` without a cluster only.
+        #[arg(long, env = "SHOAL_DATA_DIR", default_value = "data")]
         data_dir: PathBuf,
-        /// Keep sessions in memory only (nothing written; all lost at exit).
-        #[arg(long, conflicts_with = "data_dir")]
+        /// Keep sessions in memory only (nothing written; all lost at exit). Overrides
+        /// --data-dir.
+        #[arg(long)]
         ephemeral: bool,
+        /// What this process does: `all` (API and workers in one process: the default),
+        /// `api` (REST, WebSocket, dashboard; work goes to the broker) or `worker` (runs work
+        /// from the broker; serves /healthz, /readyz and /metrics only).
+        #[arg(long, env = "SHOAL_ROLE", value_enum, default_value_t = RoleArg::All)]
+        role: RoleArg,
+        /// NATS server with JetStream (e.g. nats://127.0.0.1:4222): cluster mode. Needs
+        /// --database; required for the api and worker roles.
+        #[arg(long = "nats", env = "SHOAL_NATS_URL", value_name = "URL", requires = "database")]
+        nats: Option<String>,
+        /// PostgreSQL of a cluster (postgres://user:password@host:5432/db). Needs --nats.
+        #[arg(
+            long = "database",
+            env = "SHOAL_DATABASE_URL",
+            value_name = "URL",
+            requires = "nats"
+        )]
+        database: Option<String>,
+        /// Cluster: seconds a worker may go without acking its work before it is redelivered.
+        #[arg(long, env = "SHOAL_ACK_WAIT_S", default_value_t = 30.0)]
+        ack_wait_s: f64,
+        /// Cluster: deliveries of one session or variant before it is given up as failed.
+        #[arg(long, env = "SHOAL_MAX_DELIVERIES", default_value_t = 3)]
+        max_deliveries: u32,
         /// Ended runs kept in the store; the oldest are deleted beyond it.
         #[arg(long, default_value_t = shoal::engine::EngineConfig::default().retain_runs)]
         retain_runs: u64,
@@ -86,7 +111,7 @@ enum Command {
         #[arg(long, default_value_t = shoal::engine::EngineConfig::default().retain_bytes)]
         retain_bytes: u64,
         /// Worker threads that step simulations (default: the number of cores).
-        #[arg(long)]
+        #[arg(long, env = "SHOAL_WORKERS")]
         workers: Option<usize>,
         /// Sessions stepped concurrently; more wait as `queued`.
         #[arg(long, default_value_t = shoal::engine::EngineConfig::default().max_running)]
@@ -106,9 +131,23 @@ enum Command {
         #[arg(long = "cors-origin", value_name = "ORIGIN")]
         cors_origins: Vec<String>,
         /// Serve /metrics on this address (no token) instead of the main one.
-        #[arg(long, value_name = "ADDR")]
+        #[arg(long, env = "SHOAL_METRICS_BIND", value_name = "ADDR")]
         metrics_bind: Option<std::net::SocketAddr>,
     },
+    /// Probe a running server (a container's HEALTHCHECK): exits 0 if the URL answers 200.
+    Healthcheck {
+        /// URL to GET (default: /readyz on the port of SHOAL_BIND, or 8080, on 127.0.0.1).
+        #[arg(long)]
+        url: Option<String>,
+    },
+}
+
+/// `--role`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum RoleArg {
+    All,
+    Api,
+    Worker,
 }
 
 /// Exit codes: 0 success, 1 the run failed (diverged), 2 bad input (document or usage).
@@ -201,19 +240,90 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             auth_tokens,
             cors_origins,
             metrics_bind,
+            role,
+            nats,
+            database,
+            ack_wait_s,
+            max_deliveries,
         } => {
+            let cluster = match (nats, database) {
+                (Some(nats), Some(database)) => {
+                    if !(ack_wait_s.is_finite() && ack_wait_s >= 1.0) {
+                        bail!("--ack-wait-s must be at least 1");
+                    }
+                    if max_deliveries == 0 {
+                        bail!("--max-deliveries must be at least 1");
+                    }
+                    let mut c = shoal::cluster::ClusterConfig::new(nats, database);
+                    c.ack_wait = std::time::Duration::from_secs_f64(ack_wait_s);
+                    c.max_deliveries = max_deliveries;
+                    Some(c)
+                }
+                _ => None,
+            };
+            let role = match role {
+                RoleArg::All => shoal::server::Role::All,
+                RoleArg::Api => shoal::server::Role::Api,
+                RoleArg::Worker => shoal::server::Role::Worker,
+            };
+            if role != shoal::server::Role::All && cluster.is_none() {
+                bail!("--role {role:?} needs --nats URL and --database URL (cluster mode)");
+            }
             let mut config = shoal::server::ServerConfig {
                 bind,
-                data_dir: (!ephemeral).then_some(data_dir),
+                data_dir: (!ephemeral && cluster.is_none()).then_some(data_dir),
                 auth_tokens: load_tokens(auth_tokens.as_deref())?,
                 cors_origins,
                 metrics_bind,
+                role,
+                cluster,
                 ..Default::default()
             };
             config.engine.retain_runs = retain_runs;
             config.engine.retain_bytes = retain_bytes;
             config.engine.max_sweep_variants = max_sweep_variants;
             serve(config, workers, max_running, max_queued)
+        }
+        Command::Healthcheck { url } => healthcheck(url),
+    }
+}
+
+/// GETs `url` (plain HTTP) and exits 0 on a 200 answer within 5 s, 1 otherwise.
+fn healthcheck(url: Option<String>) -> Result<ExitCode> {
+    use std::io::{Read, Write};
+    let url = url.unwrap_or_else(|| {
+        let port = std::env::var("SHOAL_BIND")
+            .ok()
+            .and_then(|b| b.parse::<std::net::SocketAddr>().ok())
+            .map_or(8080, |a| a.port());
+        format!("http://127.0.0.1:{port}/readyz")
+    });
+    let rest = url.strip_prefix("http://").context("healthcheck: only http:// URLs")?;
+    let (host, path) =
+        rest.split_once('/').map_or((rest, "/".to_string()), |(h, p)| (h, format!("/{p}")));
+    let timeout = std::time::Duration::from_secs(5);
+    let probe = || -> std::io::Result<String> {
+        use std::net::ToSocketAddrs;
+        let addr =
+            host.to_socket_addrs()?.next().ok_or_else(|| std::io::Error::other("no address"))?;
+        let mut stream = std::net::TcpStream::connect_timeout(&addr, timeout)?;
+        stream.set_read_timeout(Some(timeout))?;
+        write!(stream, "GET {path} HTTP/1.0\r\nHost: {host}\r\nConnection: close\r\n\r\n")?;
+        let mut head = String::new();
+        stream.take(256).read_to_string(&mut head)?;
+        Ok(head)
+    };
+    match probe() {
+        Ok(head) if head.starts_with("HTTP/1.1 200") || head.starts_with("HTTP/1.0 200") => {
+            Ok(ExitCode::SUCCESS)
+        }
+        Ok(head) => {
+            eprintln!("healthcheck: {url}: {}", head.lines().next().unwrap_or(""));
+            Ok(ExitCode::from(1))
+        }
+        Err(e) => {
+            eprintln!("healthcheck: {url}: {e}");
+            Ok(ExitCode::from(1))
         }
     }
 }

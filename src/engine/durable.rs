@@ -100,7 +100,11 @@ pub(crate) fn recover_one(stored: StoredSession, engine: &Engine) -> Recovered {
             );
         }
     };
-    if stored.status == SessionStatus::Queued {
+    // On a cluster's API node a running session runs on a worker still: followed, like a
+    // queued one.
+    let live = stored.status == SessionStatus::Queued
+        || (engine.inner.remote.is_some() && stored.status == SessionStatus::Running);
+    if live {
         let Err(e) = engine.check(&scenario) else {
             return Recovered::Queued(stored, Box::new(scenario));
         };

@@ -13,18 +13,20 @@
 mod durable;
 mod log;
 mod pool;
+mod remote;
 mod session;
 mod store;
 mod sweeps;
 
+pub(crate) use log::Pending;
 pub use log::{EndInfo, Entry, FrameLog, LogRead};
+pub use remote::{Control, Remote};
 pub use session::{Session, SessionFacts, SessionView};
 pub use sweeps::{SweepError, SweepJob, SweepStatus, SweepView};
 
 use crate::sim::scenario::{Limits, Scenario, ScenarioError};
 use crate::sim::world::{Frame, VehicleFrame, World};
 use crate::store::{NewSession, RunStore, StoreError};
-use log::Pending;
 use pool::Scheduler;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -197,6 +199,9 @@ enum Admission {
     Stored,
     /// An ended session run again: the store re-queues it.
     Rerun,
+    /// Stored and on a cluster's broker already (running there, or admitted by another API
+    /// node): only followed here.
+    Adopted,
 }
 
 /// Why a re-run was refused.
@@ -260,6 +265,8 @@ pub(crate) struct EngineInner {
     closing: AtomicBool,
     threads: Mutex<Vec<JoinHandle<()>>>,
     sweeps: sweeps::SweepRegistry,
+    /// Where sessions and variants run in a cluster's API role; `None`: on the workers here.
+    pub remote: Option<Arc<dyn Remote>>,
 }
 
 impl EngineInner {
@@ -307,15 +314,34 @@ pub fn estimate_log_bytes(n_steps: u64, record_every_steps: u64, n_vehicles: usi
 impl Engine {
     /// Starts the worker pool and the timer thread, keeping sessions in memory only.
     pub fn start(config: EngineConfig) -> Self {
-        Self::start_with(config, None)
+        Self::start_with(config, None, None)
     }
 
     /// Starts the engine over a durable store: sessions the store holds come back (ended
     /// ones as they ended, queued ones queued again, running ones `interrupted`), and every
     /// session from now on is written through it.
     pub fn open(config: EngineConfig, durable: Arc<dyn RunStore>) -> Result<Self, StoreError> {
+        Self::open_with(config, durable, None)
+    }
+
+    /// [`Engine::open`] for a cluster's API node: sessions and variants run wherever `remote`
+    /// sends them (no worker threads step here), and sessions the store holds as running are
+    /// followed, not interrupted.
+    pub fn open_remote(
+        config: EngineConfig,
+        durable: Arc<dyn RunStore>,
+        remote: Arc<dyn Remote>,
+    ) -> Result<Self, StoreError> {
+        Self::open_with(config, durable, Some(remote))
+    }
+
+    fn open_with(
+        config: EngineConfig,
+        durable: Arc<dyn RunStore>,
+        remote: Option<Arc<dyn Remote>>,
+    ) -> Result<Self, StoreError> {
         let stored = durable.recover()?;
-        let engine = Self::start_with(config, Some(durable.clone()));
+        let engine = Self::start_with(config, Some(durable.clone()), remote);
         let next_seq = stored.iter().map(|s| s.seq + 1).max().unwrap_or(0);
         engine.inner.next_seq.store(next_seq, Ordering::Relaxed);
         let (mut ended, mut requeued, mut invalid) = (0usize, 0usize, 0usize);
@@ -326,6 +352,11 @@ impl Engine {
                     engine.inner.store.insert(session);
                 }
                 durable::Recovered::Queued(s, scenario) => {
+                    let admission = if s.status == SessionStatus::Running {
+                        Admission::Adopted
+                    } else {
+                        Admission::Stored
+                    };
                     match engine.admit_stored(
                         s.id,
                         s.seq,
@@ -333,6 +364,7 @@ impl Engine {
                         *scenario,
                         s.document,
                         s.owner,
+                        admission,
                     ) {
                         Ok(_) => requeued += 1,
                         Err(e) => tracing::error!(session = %s.id, "could not re-queue: {e}"),
@@ -366,8 +398,13 @@ impl Engine {
         Ok(engine)
     }
 
-    fn start_with(config: EngineConfig, durable: Option<Arc<dyn RunStore>>) -> Self {
-        let workers = config.workers.max(1);
+    fn start_with(
+        config: EngineConfig,
+        durable: Option<Arc<dyn RunStore>>,
+        remote: Option<Arc<dyn Remote>>,
+    ) -> Self {
+        // An API node steps nothing: one idle thread keeps the pool's invariants.
+        let workers = if remote.is_some() { 1 } else { config.workers.max(1) };
         let inner = Arc::new(EngineInner {
             scheduler: Scheduler::new(config.max_running.max(1)),
             config,
@@ -379,6 +416,7 @@ impl Engine {
             closing: AtomicBool::new(false),
             threads: Mutex::new(Vec::new()),
             sweeps: sweeps::SweepRegistry::default(),
+            remote,
         });
         let mut threads = Vec::with_capacity(workers + 1);
         for i in 0..workers {
@@ -398,6 +436,11 @@ impl Engine {
         );
         *lock(&inner.threads) = threads;
         Self { inner }
+    }
+
+    /// Whether sessions and variants run elsewhere (a cluster's API node).
+    pub fn is_remote(&self) -> bool {
+        self.inner.remote.is_some()
     }
 
     /// The settings in force.
@@ -425,7 +468,9 @@ impl Engine {
         self.admit(Uuid::new_v4(), seq, created, scenario, document, owner, Admission::New)
     }
 
-    /// Admits a session the store already holds as queued (at start-up).
+    /// Admits a session the store already holds as queued (at start-up), or that runs on
+    /// a cluster's broker already (`Admission::Adopted`).
+    #[allow(clippy::too_many_arguments)]
     fn admit_stored(
         &self,
         id: Uuid,
@@ -434,10 +479,93 @@ impl Engine {
         scenario: Scenario,
         document: String,
         owner: Option<String>,
+        admission: Admission,
     ) -> Result<Arc<Session>, SubmitError> {
         let created =
             std::time::UNIX_EPOCH + std::time::Duration::from_secs_f64(created_unix_s.max(0.0));
-        self.admit(id, seq, created, scenario, document.into(), owner, Admission::Stored)
+        self.admit(id, seq, created, scenario, document.into(), owner, admission)
+    }
+
+    /// Runs a session under an id given elsewhere, without writing it anywhere (a cluster
+    /// worker running what an API node admitted and stored).
+    pub fn submit_as(
+        &self,
+        id: Uuid,
+        created_unix_s: f64,
+        scenario: Scenario,
+        document: Arc<str>,
+        owner: Option<String>,
+    ) -> Result<Arc<Session>, SubmitError> {
+        let seq = self.inner.next_seq.fetch_add(1, Ordering::Relaxed);
+        let created =
+            std::time::UNIX_EPOCH + std::time::Duration::from_secs_f64(created_unix_s.max(0.0));
+        self.admit(id, seq, created, scenario, document, owner, Admission::Stored)
+    }
+
+    /// Writes an ended session's run (status, summary, events, trajectory) to `store` (a
+    /// cluster worker, whose own engine keeps nothing).
+    pub fn write_run(&self, session: &Session, store: &dyn RunStore) -> Result<(), StoreError> {
+        let log = self.log_of(session)?;
+        let inner = session.lock();
+        let (status, reason, summary) = (inner.status, inner.reason.clone(), inner.summary.clone());
+        durable::RunRecord {
+            session,
+            log: &log,
+            inner: &inner,
+            status,
+            reason: reason.as_deref(),
+            summary: summary.as_ref(),
+        }
+        .write(store)
+    }
+
+    /// Drops an ended session from the registry, leaving the store alone (a cluster worker,
+    /// once the run is stored and relayed).
+    pub fn forget(&self, id: &Uuid) {
+        let mut reserved = lock(&self.inner.admission);
+        if let Some(s) = self.inner.store.remove(id) {
+            *reserved = reserved.saturating_sub(s.reserved.swap(0, Ordering::Relaxed));
+        }
+    }
+
+    /// The session with this id; on a cluster's API node, one that another node admitted is
+    /// looked up in the shared store and followed from here on. Blocking I/O on a miss: call
+    /// it off the async threads.
+    pub fn find(&self, id: &Uuid) -> Result<Option<Arc<Session>>, StoreError> {
+        if let Some(s) = self.get(id) {
+            return Ok(Some(s));
+        }
+        let (Some(_), Some(store)) = (&self.inner.remote, &self.inner.durable) else {
+            return Ok(None);
+        };
+        let Some(stored) = store.load_session(id)? else { return Ok(None) };
+        match durable::recover_one(stored, self) {
+            durable::Recovered::Ended(session)
+            | durable::Recovered::Invalid(_, _, Some(session)) => {
+                if let Some(existing) = self.get(id) {
+                    return Ok(Some(existing));
+                }
+                self.inner.store.insert(session.clone());
+                Ok(Some(session))
+            }
+            durable::Recovered::Invalid(_, _, None) => Ok(None),
+            durable::Recovered::Queued(s, scenario) => {
+                if let Some(existing) = self.get(id) {
+                    return Ok(Some(existing));
+                }
+                self.admit_stored(
+                    s.id,
+                    s.seq,
+                    s.created_unix_s,
+                    *scenario,
+                    s.document,
+                    s.owner,
+                    Admission::Adopted,
+                )
+                .map(Some)
+                .map_err(|e| StoreError::Corrupt(format!("cannot follow session {id}: {e}")))
+            }
+        }
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -482,7 +610,8 @@ impl Engine {
                 return Err(SubmitError::ShuttingDown);
             }
             // What the store already holds is admitted whatever the queue's length.
-            if admission != Admission::Stored && sched.waiting.len() >= engine.config.max_queued {
+            let stored = matches!(admission, Admission::Stored | Admission::Adopted);
+            if !stored && sched.waiting.len() >= engine.config.max_queued {
                 engine.metrics.rejected_queue_full.fetch_add(1, Ordering::Relaxed);
                 return Err(SubmitError::QueueFull {
                     queued: sched.waiting.len(),
@@ -518,7 +647,7 @@ impl Engine {
                     document: &session.document,
                 }),
                 Admission::Rerun => store.requeue(&id),
-                Admission::Stored => Ok(()),
+                Admission::Stored | Admission::Adopted => Ok(()),
             };
             written.map_err(|e| {
                 tracing::error!(session = %id, "could not store the session: {e}");
@@ -534,6 +663,28 @@ impl Engine {
             *reserved = reserved.saturating_sub(old.reserved.swap(0, Ordering::Relaxed));
         }
         engine.metrics.sessions_created.fetch_add(1, Ordering::Relaxed);
+        if let Some(remote) = &engine.remote {
+            drop(reserved);
+            // Stepped elsewhere: the world built here only validated the scenario.
+            session.lock().world = None;
+            let publish = admission != Admission::Adopted;
+            if let Err(e) =
+                remote.dispatch_session(&session, publish, admission == Admission::Rerun)
+            {
+                tracing::error!(session = %id, "could not hand the session to the broker: {e}");
+                let mut inner = session.lock();
+                let reason = format!("internal error: the broker refused the session: {e}");
+                session.finish_locked(
+                    &mut inner,
+                    SessionStatus::Failed,
+                    Some(reason),
+                    None,
+                    engine.durable.as_deref(),
+                );
+                return Err(SubmitError::Storage(format!("broker: {e}")));
+            }
+            return Ok(session);
+        }
         let mut sched = engine.scheduler.lock();
         engine.scheduler.admit(&mut sched, session.clone());
         Ok(session)
@@ -686,6 +837,29 @@ impl Engine {
         if inner.status.is_final() {
             return;
         }
+        if let Some(remote) = &self.inner.remote {
+            if inner.status == SessionStatus::Running {
+                // Its worker ends it (with the summary) and the relay closes it here; the
+                // relay ends it itself if no worker answers.
+                inner.reason = Some(reason.to_string());
+                inner.cancel_status = status;
+                drop(inner);
+                remote.control_session(&session.id, Control::Cancel(reason.to_string()));
+                return;
+            }
+            // Still on the broker's queue: ended here and in the store, which the worker that
+            // takes it reads first.
+            session.finish_locked(
+                &mut inner,
+                status,
+                Some(reason.to_string()),
+                None,
+                self.inner.durable.as_deref(),
+            );
+            drop(inner);
+            remote.control_session(&session.id, Control::Cancel(reason.to_string()));
+            return;
+        }
         if inner.on_worker {
             // The worker sees the flag at its next check and ends the session so.
             inner.reason = Some(reason.to_string());
@@ -721,6 +895,9 @@ impl Engine {
         }
         inner.paused = true;
         drop(inner);
+        if let Some(remote) = &self.inner.remote {
+            remote.control_session(id, Control::Pause);
+        }
         Ok(session)
     }
 
@@ -739,6 +916,9 @@ impl Engine {
         drop(inner);
         if was_parked {
             self.inner.scheduler.make_ready(session.clone());
+        }
+        if let Some(remote) = &self.inner.remote {
+            remote.control_session(id, Control::Resume);
         }
         Ok(session)
     }
@@ -824,6 +1004,10 @@ impl Engine {
     /// next cancel check (within one chunk).
     pub fn begin_shutdown(&self) {
         self.inner.closing.store(true, Ordering::Relaxed);
+        if self.inner.remote.is_some() {
+            // Their workers go on; another API node (or this one, restarted) follows them.
+            return;
+        }
         for s in self.list() {
             if self.inner.durable.is_some() {
                 // Stored: running sessions become `interrupted` (re-runnable), queued ones
@@ -840,7 +1024,8 @@ impl Engine {
     pub fn shutdown(&self) {
         self.begin_shutdown();
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
-        while std::time::Instant::now() < deadline
+        while self.inner.remote.is_none()
+            && std::time::Instant::now() < deadline
             && self.list().iter().any(|s| !s.status().is_final())
         {
             std::thread::sleep(std::time::Duration::from_millis(5));
@@ -851,6 +1036,11 @@ impl Engine {
             let _ = t.join();
         }
     }
+}
+
+/// Now [s since the Unix epoch].
+pub fn unix_now_s() -> f64 {
+    durable::unix_s(std::time::SystemTime::now())
 }
 
 pub(crate) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {

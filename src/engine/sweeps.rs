@@ -233,8 +233,17 @@ impl SweepJob {
         false
     }
 
+    /// Marks a queued sweep running (its first variant started elsewhere).
+    pub(super) fn mark_started(&self) {
+        let mut st = lock(&self.state);
+        if st.status == SweepStatus::Queued {
+            st.status = SweepStatus::Running;
+            st.started_unix_s = Some(super::durable::unix_s(std::time::SystemTime::now()));
+        }
+    }
+
     /// Adds a row (once per variant); returns the status the sweep reached if it ended.
-    fn record(&self, row: VariantOutcome, in_flight: bool) -> Option<SweepStatus> {
+    pub(super) fn record(&self, row: VariantOutcome, in_flight: bool) -> Option<SweepStatus> {
         let mut st = lock(&self.state);
         if in_flight {
             st.in_flight = st.in_flight.saturating_sub(1);
@@ -330,7 +339,17 @@ impl EngineInner {
             })?;
         }
         lock(&self.sweeps.sweeps).push(job.clone());
-        self.scheduler.offer_sweep(job.clone());
+        match &self.remote {
+            Some(remote) => {
+                if let Err(e) = remote.dispatch_sweep(&job, true) {
+                    tracing::error!(sweep = %job.id, "could not hand the sweep to the broker: {e}");
+                    job.request_cancel();
+                    self.store_sweep_status(&job, SweepStatus::Cancelled);
+                    return Err(SweepError::Storage(format!("broker: {e}")));
+                }
+            }
+            None => self.scheduler.offer_sweep(job.clone()),
+        }
         Ok(job)
     }
 
@@ -381,7 +400,15 @@ impl EngineInner {
             lock(&self.sweeps.sweeps).push(job.clone());
             if live {
                 resumed += 1;
-                self.scheduler.offer_sweep(job);
+                match &self.remote {
+                    // Its variants are on the broker still: follow its rows.
+                    Some(remote) => {
+                        if let Err(e) = remote.dispatch_sweep(&job, false) {
+                            tracing::error!(sweep = %job.id, "cannot follow the sweep: {e}");
+                        }
+                    }
+                    None => self.scheduler.offer_sweep(job),
+                }
             } else {
                 ended += 1;
             }
@@ -408,6 +435,9 @@ impl EngineInner {
         if job.request_cancel() {
             self.store_sweep_status(job, SweepStatus::Cancelled);
         }
+        if let Some(remote) = &self.remote {
+            remote.cancel_sweep(&job.id);
+        }
         Ok(())
     }
 
@@ -415,6 +445,9 @@ impl EngineInner {
     pub(crate) fn delete_sweep(&self, id: &Uuid) -> Result<(), SweepError> {
         let job = self.sweep(id).ok_or(SweepError::NotFound)?;
         job.request_cancel();
+        if let Some(remote) = &self.remote {
+            remote.cancel_sweep(id);
+        }
         if let Some(store) = &self.durable {
             store.delete_sweep(id)?;
         }
@@ -422,7 +455,7 @@ impl EngineInner {
         Ok(())
     }
 
-    fn store_sweep_status(&self, job: &SweepJob, status: SweepStatus) {
+    pub(crate) fn store_sweep_status(&self, job: &SweepJob, status: SweepStatus) {
         if let Some(store) = &self.durable {
             let at = super::durable::unix_s(std::time::SystemTime::now());
             if let Err(e) = store.mark_sweep(&job.id, status.as_str(), at) {

@@ -64,6 +64,24 @@ pub struct ServerConfig {
     pub cors_origins: Vec<String>,
     /// Serve `/metrics` on this address instead of the main one.
     pub metrics_bind: Option<SocketAddr>,
+    /// What this process does (`all`: everything, the default).
+    pub role: Role,
+    /// The broker and the shared store of a cluster; `None`: embedded (in-process queue,
+    /// SQLite). Required for the `api` and `worker` roles.
+    pub cluster: Option<crate::cluster::ClusterConfig>,
+}
+
+/// What a `shoal serve` process does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Role {
+    /// The API and the workers in one process: embedded without a cluster, both roles of
+    /// one with it.
+    #[default]
+    All,
+    /// REST, WebSocket and dashboard; work goes to the broker.
+    Api,
+    /// Runs work from the broker; serves only `/healthz`, `/readyz` and `/metrics`.
+    Worker,
 }
 
 impl Default for ServerConfig {
@@ -79,6 +97,8 @@ impl Default for ServerConfig {
             auth_tokens: None,
             cors_origins: Vec::new(),
             metrics_bind: None,
+            role: Role::All,
+            cluster: None,
         }
     }
 }
@@ -235,9 +255,25 @@ impl Server {
             Some(addr) => Some(TcpListener::bind(addr).await?),
             None => None,
         };
-        let engine = match &config.data_dir {
-            None => Engine::start(config.engine.clone()),
-            Some(dir) => {
+        let engine = match (&config.cluster, &config.data_dir) {
+            (Some(cluster), _) => {
+                let (cluster, engine_config) = (cluster.clone(), config.engine.clone());
+                let conn = crate::cluster::Connection::open(&cluster)
+                    .await
+                    .map_err(|e| std::io::Error::other(format!("nats: {e}")))?;
+                let runtime = tokio::runtime::Handle::current();
+                tokio::task::spawn_blocking(move || -> Result<Engine, crate::store::StoreError> {
+                    let store = Arc::new(crate::store::PgStore::connect(&cluster.database_url)?);
+                    let broker = crate::cluster::Broker::new(conn, store.clone(), runtime);
+                    tracing::info!("cluster API node: work goes to the broker");
+                    Engine::open_remote(engine_config, store, Arc::new(broker))
+                })
+                .await
+                .map_err(std::io::Error::other)?
+                .map_err(std::io::Error::other)?
+            }
+            (None, None) => Engine::start(config.engine.clone()),
+            (None, Some(dir)) => {
                 let (dir, engine_config) = (dir.clone(), config.engine.clone());
                 tokio::task::spawn_blocking(move || -> Result<Engine, crate::store::StoreError> {
                     let store = crate::store::SqliteStore::open_dir(&dir)?;
@@ -353,6 +389,40 @@ pub fn serve_blocking(config: ServerConfig) -> std::io::Result<()> {
     let runtime =
         tokio::runtime::Builder::new_multi_thread().enable_all().thread_name("shoal-io").build()?;
     runtime.block_on(async move {
+        match (config.role, config.cluster.is_some()) {
+            (Role::All, false) => {}
+            (_, false) => {
+                return Err(std::io::Error::other(
+                    "the api and worker roles need --nats and --database",
+                ));
+            }
+            (Role::Worker, true) => {
+                let worker = start_worker(&config).await?;
+                return serve_worker(config.bind, worker, shutdown_signal()).await;
+            }
+            (Role::Api, true) => {}
+            (Role::All, true) => {
+                // Both roles of a cluster in one process: the worker stops with the API.
+                let (stop_tx, stop_rx) = watch::channel(false);
+                let worker = start_worker(&config).await?;
+                let handle = tokio::spawn(async move {
+                    let mut rx = stop_rx;
+                    let _ = worker
+                        .run(async move {
+                            let _ = rx.wait_for(|s| *s).await;
+                        })
+                        .await;
+                });
+                let server = Server::bind(config).await?;
+                let addr = server.local_addr()?;
+                eprintln!("shoal: listening on http://{addr}");
+                eprintln!("shoal: a worker runs in this process too");
+                let r = server.run(shutdown_signal()).await;
+                let _ = stop_tx.send(true);
+                let _ = handle.await;
+                return r;
+            }
+        }
         let server = Server::bind(config).await?;
         let addr = server.local_addr()?;
         tracing::info!(%addr, workers = server.state().engine.config().workers, "listening");
@@ -362,4 +432,57 @@ pub fn serve_blocking(config: ServerConfig) -> std::io::Result<()> {
         }
         server.run(shutdown_signal()).await
     })
+}
+
+/// Connects a worker: its own in-memory engine, the shared store and the broker.
+async fn start_worker(config: &ServerConfig) -> std::io::Result<crate::cluster::worker::Worker> {
+    let cluster = config.cluster.clone().ok_or_else(|| std::io::Error::other("no cluster"))?;
+    let url = cluster.database_url.clone();
+    let store = tokio::task::spawn_blocking(move || crate::store::PgStore::connect(&url))
+        .await
+        .map_err(std::io::Error::other)?
+        .map_err(std::io::Error::other)?;
+    let engine = Engine::start(config.engine.clone());
+    crate::cluster::worker::Worker::start(cluster, engine, Arc::new(store))
+        .await
+        .map_err(|e| std::io::Error::other(format!("nats: {e}")))
+}
+
+/// The worker role: runs work until `signal`, serving only health, readiness and metrics.
+async fn serve_worker(
+    bind: SocketAddr,
+    worker: crate::cluster::worker::Worker,
+    signal: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let listener = TcpListener::bind(bind).await?;
+    let addr = listener.local_addr()?;
+    eprintln!("shoal: worker; health on http://{addr}/healthz");
+    let router = Router::new()
+        .route("/healthz", get(routes::healthz))
+        .route("/readyz", get(worker_ready))
+        .route("/metrics", get(worker_metrics))
+        .with_state(worker.clone());
+    let http = tokio::spawn(async move {
+        if let Err(e) = axum::serve(listener, router).await {
+            tracing::error!("worker health listener failed: {e}");
+        }
+    });
+    let r = worker.run(signal).await.map_err(|e| std::io::Error::other(e.to_string()));
+    http.abort();
+    r
+}
+
+async fn worker_ready(
+    axum::extract::State(worker): axum::extract::State<crate::cluster::worker::Worker>,
+) -> Result<axum::Json<crate::wire::Health>, ApiError> {
+    if !worker.is_ready() {
+        return Err(ApiError::Unavailable("not ready: broker unreachable or stopping".into()));
+    }
+    Ok(axum::Json(crate::wire::Health { status: "ok".into() }))
+}
+
+async fn worker_metrics(
+    axum::extract::State(worker): axum::extract::State<crate::cluster::worker::Worker>,
+) -> impl IntoResponse {
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], worker.render_metrics())
 }

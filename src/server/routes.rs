@@ -170,10 +170,24 @@ pub async fn list_sessions(
 }
 
 /// A session the caller may see; another user's is "not found", like one that does not exist.
-fn find(state: &AppState, caller: &Caller, id: &uuid::Uuid) -> Result<Arc<Session>, ApiError> {
-    state
-        .engine
-        .get(id)
+/// The session `id` if the caller may see it. On a cluster's API node a session admitted by
+/// another node is looked up in the shared store (and followed from then on).
+pub(super) async fn find(
+    state: &AppState,
+    caller: &Caller,
+    id: &uuid::Uuid,
+) -> Result<Arc<Session>, ApiError> {
+    let session = match state.engine.get(id) {
+        Some(s) => Some(s),
+        None if state.engine.is_remote() => {
+            let (engine, id) = (state.engine.clone(), *id);
+            blocking(move || engine.find(&id))
+                .await?
+                .map_err(|e| ApiError::Internal(format!("looking the session up: {e}")))?
+        }
+        None => None,
+    };
+    session
         .filter(|s| caller.may_access(s.owner.as_deref()))
         .ok_or_else(|| ApiError::NotFound(format!("no session `{id}`")))
 }
@@ -258,7 +272,7 @@ pub async fn get_session(
     caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Json<SessionInfo>, ApiError> {
-    let session = find(&state, &caller, &id)?;
+    let session = find(&state, &caller, &id).await?;
     Ok(Json(info(&session, true)))
 }
 
@@ -274,7 +288,7 @@ pub async fn get_session_scenario(
     caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Response, ApiError> {
-    let session = find(&state, &caller, &id)?;
+    let session = find(&state, &caller, &id).await?;
     let document = bytes::Bytes::from(session.document.as_bytes().to_vec());
     Ok(([(header::CONTENT_TYPE, "application/json")], document).into_response())
 }
@@ -291,7 +305,7 @@ pub async fn cancel_session(
     caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Json<SessionInfo>, ApiError> {
-    find(&state, &caller, &id)?;
+    find(&state, &caller, &id).await?;
     let engine = state.engine.clone();
     let session = blocking(move || engine.cancel(&id, "cancelled by a client"))
         .await?
@@ -316,7 +330,7 @@ pub async fn rerun_session(
     caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Json<SessionInfo>, ApiError> {
-    let old = find(&state, &caller, &id)?;
+    let old = find(&state, &caller, &id).await?;
     check_scenario_limits(&caller, &old.scenario)?;
     let engine = state.engine.clone();
     let auth = state.auth.clone();
@@ -345,7 +359,7 @@ pub async fn pause_session(
     caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Json<SessionInfo>, ApiError> {
-    find(&state, &caller, &id)?;
+    find(&state, &caller, &id).await?;
     let session = state.engine.pause(&id).map_err(|e| ApiError::control(e, &id.to_string()))?;
     Ok(Json(info(&session, false)))
 }
@@ -363,7 +377,7 @@ pub async fn resume_session(
     caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<Json<SessionInfo>, ApiError> {
-    find(&state, &caller, &id)?;
+    find(&state, &caller, &id).await?;
     let session = state.engine.resume(&id).map_err(|e| ApiError::control(e, &id.to_string()))?;
     Ok(Json(info(&session, false)))
 }
@@ -380,7 +394,7 @@ pub async fn delete_session(
     caller: Caller,
     SessionId(id): SessionId,
 ) -> Result<StatusCode, ApiError> {
-    find(&state, &caller, &id)?;
+    find(&state, &caller, &id).await?;
     let engine = state.engine.clone();
     blocking(move || engine.delete(&id))
         .await?
@@ -433,7 +447,7 @@ pub async fn get_trajectory(
     SessionId(id): SessionId,
     ApiQuery(q): ApiQuery<TrajectoryParams>,
 ) -> Result<Response, ApiError> {
-    let session = find(&state, &caller, &id)?;
+    let session = find(&state, &caller, &id).await?;
     let format = q.format.unwrap_or_default();
     let engine = state.engine.clone();
     let bytes = blocking(move || {

@@ -70,11 +70,7 @@ pub async fn stream(
     upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
     check_origin(&headers, &state.config.cors_origins)?;
-    let session = state
-        .engine
-        .get(&id)
-        .filter(|s| caller.may_access(s.owner.as_deref()))
-        .ok_or_else(|| ApiError::NotFound(format!("no session `{id}`")))?;
+    let session = super::routes::find(&state, &caller, &id).await?;
     let every = q.every.unwrap_or(1);
     if every == 0 {
         return Err(ApiError::BadRequest("every must be at least 1".into()));

@@ -4,12 +4,14 @@
 //! reads it back at start-up (restart safety) and when a client opens an old run. A sweep is its
 //! document, its status and one row per finished variant.
 //!
-//! [`SqliteStore`] is the embedded implementation (one file, WAL). The trait is small so that
-//! a server-grade database can stand behind it for a multi-machine deployment.
+//! [`SqliteStore`] is the embedded implementation (one file, WAL); [`PgStore`] the shared one of
+//! a cluster (PostgreSQL), where API nodes and workers write the same tables.
 
 pub mod codec;
+mod postgres;
 mod sqlite;
 
+pub use postgres::PgStore;
 pub use sqlite::SqliteStore;
 
 use crate::engine::SessionStatus;
@@ -21,6 +23,9 @@ pub enum StoreError {
     /// The database refused or failed.
     #[error("database: {0}")]
     Database(#[from] rusqlite::Error),
+    /// PostgreSQL refused or failed.
+    #[error("postgres: {0}")]
+    Postgres(#[from] sqlx::Error),
     /// The data directory or file could not be used.
     #[error("data directory: {0}")]
     Io(#[from] std::io::Error),
@@ -177,6 +182,8 @@ pub trait RunStore: Send + Sync + std::fmt::Debug {
     /// At start-up: marks sessions left `running` by the previous process as `interrupted`,
     /// then returns every session, oldest first.
     fn recover(&self) -> Result<Vec<StoredSession>, StoreError>;
+    /// One stored session (`None`: no such session).
+    fn load_session(&self, id: &Uuid) -> Result<Option<StoredSession>, StoreError>;
     /// The recorded run of an ended session (`None`: no such session or no run stored).
     fn load_run(&self, id: &Uuid) -> Result<Option<StoredRun>, StoreError>;
     /// Deletes a session and its run.

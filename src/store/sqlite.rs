@@ -134,6 +134,56 @@ fn history(conn: &Connection, id: &str, status: SessionStatus, step: u64) -> rus
     Ok(())
 }
 
+/// Every stored session, oldest first.
+fn read_sessions(conn: &Connection) -> Result<Vec<StoredSession>, StoreError> {
+    let mut stmt = conn.prepare(
+        "SELECT s.id, s.seq, s.owner, s.document, s.status, s.reason, s.step,
+                    s.created_unix_s, s.started_unix_s, s.finished_unix_s, s.wall_s,
+                    s.summary_json, coalesce(r.n_frames, 0), coalesce(length(r.trajectory), 0)
+             FROM sessions s LEFT JOIN runs r ON r.session_id = s.id ORDER BY s.seq",
+    )?;
+    let rows = stmt.query_map([], |r| {
+        Ok((
+            r.get::<_, String>(0)?,
+            r.get::<_, i64>(1)?,
+            r.get::<_, Option<String>>(2)?,
+            r.get::<_, String>(3)?,
+            r.get::<_, String>(4)?,
+            r.get::<_, Option<String>>(5)?,
+            r.get::<_, i64>(6)?,
+            r.get::<_, f64>(7)?,
+            r.get::<_, Option<f64>>(8)?,
+            r.get::<_, Option<f64>>(9)?,
+            r.get::<_, Option<f64>>(10)?,
+            r.get::<_, Option<String>>(11)?,
+            r.get::<_, i64>(12)?,
+            r.get::<_, i64>(13)?,
+        ))
+    })?;
+    let mut out = Vec::new();
+    for row in rows {
+        let (id, seq, owner, document, status, reason, step, c, st, fi, wall, summary, nf, nb) =
+            row?;
+        out.push(StoredSession {
+            id: id_of(&id)?,
+            seq: seq as u64,
+            owner,
+            document,
+            status: status_of(&status)?,
+            reason,
+            step: step as u64,
+            created_unix_s: c,
+            started_unix_s: st,
+            finished_unix_s: fi,
+            wall_s: wall,
+            summary_json: summary,
+            n_frames: nf as u64,
+            trajectory_bytes: nb as u64,
+        });
+    }
+    Ok(out)
+}
+
 impl RunStore for SqliteStore {
     fn insert(&self, s: &NewSession<'_>) -> Result<(), StoreError> {
         let mut conn = self.conn();
@@ -239,70 +289,15 @@ impl RunStore for SqliteStore {
              WHERE status = 'running'",
             params![now],
         )?;
-        let sessions = {
-            let mut stmt = tx.prepare(
-                "SELECT s.id, s.seq, s.owner, s.document, s.status, s.reason, s.step,
-                        s.created_unix_s, s.started_unix_s, s.finished_unix_s, s.wall_s,
-                        s.summary_json, coalesce(r.n_frames, 0), coalesce(length(r.trajectory), 0)
-                 FROM sessions s LEFT JOIN runs r ON r.session_id = s.id ORDER BY s.seq",
-            )?;
-            let rows = stmt.query_map([], |r| {
-                Ok((
-                    r.get::<_, String>(0)?,
-                    r.get::<_, i64>(1)?,
-                    r.get::<_, Option<String>>(2)?,
-                    r.get::<_, String>(3)?,
-                    r.get::<_, String>(4)?,
-                    r.get::<_, Option<String>>(5)?,
-                    r.get::<_, i64>(6)?,
-                    r.get::<_, f64>(7)?,
-                    r.get::<_, Option<f64>>(8)?,
-                    r.get::<_, Option<f64>>(9)?,
-                    r.get::<_, Option<f64>>(10)?,
-                    r.get::<_, Option<String>>(11)?,
-                    r.get::<_, i64>(12)?,
-                    r.get::<_, i64>(13)?,
-                ))
-            })?;
-            let mut out = Vec::new();
-            for row in rows {
-                let (
-                    id,
-                    seq,
-                    owner,
-                    document,
-                    status,
-                    reason,
-                    step,
-                    c,
-                    st,
-                    fi,
-                    wall,
-                    summary,
-                    nf,
-                    nb,
-                ) = row?;
-                out.push(StoredSession {
-                    id: id_of(&id)?,
-                    seq: seq as u64,
-                    owner,
-                    document,
-                    status: status_of(&status)?,
-                    reason,
-                    step: step as u64,
-                    created_unix_s: c,
-                    started_unix_s: st,
-                    finished_unix_s: fi,
-                    wall_s: wall,
-                    summary_json: summary,
-                    n_frames: nf as u64,
-                    trajectory_bytes: nb as u64,
-                });
-            }
-            out
-        };
+        let sessions = read_sessions(&tx)?;
         tx.commit()?;
         Ok(sessions)
+    }
+
+    fn load_session(&self, id: &Uuid) -> Result<Option<StoredSession>, StoreError> {
+        // Rare (a cluster's API nodes use it; the embedded server holds every session):
+        // reuse the full read.
+        Ok(read_sessions(&self.conn())?.into_iter().find(|s| s.id == *id))
     }
 
     fn load_run(&self, id: &Uuid) -> Result<Option<StoredRun>, StoreError> {

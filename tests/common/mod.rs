@@ -42,6 +42,34 @@ impl Served {
         Self { child, base, http: reqwest::Client::new() }
     }
 
+    /// Starts `shoal` with `args` (any `serve` role) and waits until it listens.
+    pub fn spawn(args: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_shoal"))
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start shoal");
+        let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+        let base = loop {
+            let line = lines.next().expect("shoal exited before listening").unwrap();
+            if let Some(url) = line.strip_prefix("shoal: listening on ") {
+                break url.to_string();
+            }
+            if let Some(url) = line.strip_prefix("shoal: worker; health on ") {
+                break url.trim_end_matches("/healthz").to_string();
+            }
+        };
+        std::thread::spawn(move || {
+            for line in lines.map_while(Result::ok) {
+                if std::env::var_os("SHOAL_TEST_LOGS").is_some() {
+                    eprintln!("[shoal] {line}");
+                }
+            }
+        });
+        Self { child, base, http: reqwest::Client::new() }
+    }
+
     /// SIGTERM, then wait for a clean exit.
     pub fn stop(mut self) {
         let pid = self.child.id().to_string();

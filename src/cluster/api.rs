@@ -1,0 +1,282 @@
+//! The API node's side: [`Broker`] is the engine's [`Remote`]. It publishes work, follows each
+//! session's run subject into the session's frame log, follows each sweep's rows in the store,
+//! and passes cancel, pause and resume on.
+
+use super::codec::{self, ControlMessage, RunEndMessage, RunStart, SessionWork, VariantWork};
+use super::{
+    Connection, KIND_HEADER, SESSION_WORK, STEP_HEADER, run_subject, session_control_subject,
+    sweep_control_subject, variant_subject,
+};
+use crate::engine::{Control, Remote, Session, SessionStatus, SweepJob};
+use crate::sim::sweep::VariantOutcome;
+use crate::store::{PgStore, RunStore};
+use async_nats::jetstream::consumer;
+use futures_util::StreamExt;
+use std::sync::Arc;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use uuid::Uuid;
+
+/// How long a cancelled running session waits for its worker's end before it is ended here.
+const CANCEL_ANSWER_WAIT: Duration = Duration::from_secs(5);
+
+/// How often a followed sweep's new rows are read from the store.
+const ROWS_POLL: Duration = Duration::from_millis(200);
+
+/// Variant messages published before their acks are awaited.
+const PUBLISH_WINDOW: usize = 1024;
+
+/// The engine's executor on a cluster: the broker and the shared store.
+#[derive(Debug, Clone)]
+pub struct Broker {
+    conn: Connection,
+    store: Arc<PgStore>,
+    runtime: tokio::runtime::Handle,
+}
+
+impl Broker {
+    /// A broker on an open connection; its tasks run on `runtime`.
+    pub fn new(conn: Connection, store: Arc<PgStore>, runtime: tokio::runtime::Handle) -> Self {
+        Self { conn, store, runtime }
+    }
+
+    fn publish_control(&self, subject: String, message: &ControlMessage) {
+        let client = self.conn.client.clone();
+        let body = serde_json::to_vec(message).unwrap_or_default();
+        self.runtime.spawn(async move {
+            if let Err(e) = client.publish(subject, body.into()).await {
+                tracing::error!("could not publish a control message: {e}");
+            }
+        });
+    }
+}
+
+impl Remote for Broker {
+    fn dispatch_session(
+        &self,
+        session: &Arc<Session>,
+        publish: bool,
+        rerun: bool,
+    ) -> Result<(), String> {
+        let id = session.id;
+        let conn = self.conn.clone();
+        if publish {
+            self.runtime.block_on(async move {
+                if rerun {
+                    // The old run's messages would replay into the new one.
+                    conn.runs.purge().filter(run_subject(&id)).await.map_err(|e| e.to_string())?;
+                }
+                let mut headers = async_nats::HeaderMap::new();
+                // The same id twice within the stream's window is dropped (a retry); a re-run
+                // is a new message.
+                let msg_id =
+                    if rerun { format!("{id}.{}", Uuid::new_v4()) } else { id.to_string() };
+                headers.insert("Nats-Msg-Id", msg_id.as_str());
+                let body = serde_json::to_vec(&SessionWork { id }).map_err(|e| e.to_string())?;
+                conn.js
+                    .publish_with_headers(SESSION_WORK, headers, body.into())
+                    .await
+                    .map_err(|e| e.to_string())?
+                    .await
+                    .map_err(|e| e.to_string())?;
+                Ok::<_, String>(())
+            })?;
+        }
+        let (runs, store, session) = (self.conn.runs.clone(), self.store.clone(), session.clone());
+        self.runtime.spawn(async move {
+            if let Err(e) = follow_session(runs, store, &session).await {
+                tracing::error!(session = %session.id, "lost the run's stream: {e}");
+            }
+        });
+        Ok(())
+    }
+
+    fn control_session(&self, id: &Uuid, control: Control) {
+        let message = match control {
+            Control::Cancel(reason) => ControlMessage::Cancel { reason },
+            Control::Pause => ControlMessage::Pause,
+            Control::Resume => ControlMessage::Resume,
+        };
+        self.publish_control(session_control_subject(id), &message);
+    }
+
+    fn dispatch_sweep(&self, job: &Arc<SweepJob>, publish: bool) -> Result<(), String> {
+        if publish {
+            let (js, id, total, limits) =
+                (self.conn.js.clone(), job.id, job.sweep.total(), job.limits);
+            self.runtime.block_on(async move {
+                let subject = variant_subject(&id);
+                let mut pending = Vec::with_capacity(PUBLISH_WINDOW);
+                for k in 0..total {
+                    let mut headers = async_nats::HeaderMap::new();
+                    headers.insert("Nats-Msg-Id", format!("{id}.{k}").as_str());
+                    let work = VariantWork {
+                        sweep: id,
+                        k,
+                        max_steps: limits.max_steps,
+                        max_vehicles: limits.max_vehicles,
+                    };
+                    let body = serde_json::to_vec(&work).map_err(|e| e.to_string())?;
+                    let ack = js
+                        .publish_with_headers(subject.clone(), headers, body.into())
+                        .await
+                        .map_err(|e| e.to_string())?;
+                    pending.push(ack);
+                    if pending.len() == PUBLISH_WINDOW || k + 1 == total {
+                        for ack in pending.drain(..) {
+                            ack.await.map_err(|e| e.to_string())?;
+                        }
+                    }
+                }
+                Ok::<_, String>(())
+            })?;
+        }
+        let (store, job) = (self.store.clone(), job.clone());
+        self.runtime.spawn(async move { follow_sweep(store, job).await });
+        Ok(())
+    }
+
+    fn cancel_sweep(&self, id: &Uuid) {
+        let work = self.conn.work.clone();
+        let subject = variant_subject(id);
+        self.runtime.spawn(async move {
+            if let Err(e) = work.purge().filter(subject).await {
+                tracing::error!("could not purge a cancelled sweep's variants: {e}");
+            }
+        });
+        let message = ControlMessage::Cancel { reason: "cancelled by a client".into() };
+        self.publish_control(sweep_control_subject(id), &message);
+    }
+}
+
+fn from_unix_s(s: f64) -> SystemTime {
+    UNIX_EPOCH + Duration::from_secs_f64(s.max(0.0))
+}
+
+/// Follows a session's run subject from its first message into the session, until the run
+/// ends (here or on its worker).
+async fn follow_session(
+    runs: async_nats::jetstream::stream::Stream,
+    store: Arc<PgStore>,
+    session: &Arc<Session>,
+) -> Result<(), super::BrokerError> {
+    let consumer = runs
+        .create_consumer(consumer::pull::OrderedConfig {
+            filter_subject: run_subject(&session.id),
+            deliver_policy: consumer::DeliverPolicy::All,
+            ..Default::default()
+        })
+        .await?;
+    let mut messages = consumer.messages().await?;
+    // Step 0 is in the log from admission; a redelivered run repeats the steps before it.
+    let mut applied = 0u64;
+    let mut cancel_deadline = None;
+    let mut tick = tokio::time::interval(Duration::from_millis(250));
+    loop {
+        tokio::select! {
+            next = messages.next() => {
+                let Some(message) = next else { return Err("the run stream closed".into()) };
+                let message = message?;
+                let kind = message
+                    .headers
+                    .as_ref()
+                    .and_then(|h| h.get(KIND_HEADER))
+                    .map(|v| v.as_str().to_string())
+                    .unwrap_or_default();
+                match kind.as_str() {
+                    "start" => {
+                        let start: RunStart = serde_json::from_slice(&message.payload)?;
+                        session.remote_started(from_unix_s(start.started_unix_s));
+                    }
+                    "batch" => {
+                        let step = message
+                            .headers
+                            .as_ref()
+                            .and_then(|h| h.get(STEP_HEADER))
+                            .and_then(|v| v.as_str().parse::<u64>().ok())
+                            .unwrap_or(0);
+                        if step > applied {
+                            let batch = codec::decode_batch(&message.payload, applied)?;
+                            session.remote_append(batch, step);
+                            applied = step;
+                        }
+                    }
+                    "end" => {
+                        let end: RunEndMessage = serde_json::from_slice(&message.payload)?;
+                        session.remote_finish(end.status, end.reason, end.summary);
+                        return Ok(());
+                    }
+                    other => tracing::warn!(session = %session.id, "unknown run message `{other}`"),
+                }
+            }
+            _ = tick.tick() => {
+                if session.status().is_final() {
+                    return Ok(()); // ended here (cancelled while queued, deleted)
+                }
+                if session.cancel_was_requested() {
+                    let deadline = *cancel_deadline
+                        .get_or_insert_with(|| tokio::time::Instant::now() + CANCEL_ANSWER_WAIT);
+                    if tokio::time::Instant::now() >= deadline {
+                        // No worker answered (it died meanwhile): end it here and in the store.
+                        let (session, store) = (session.clone(), store.clone());
+                        tokio::task::spawn_blocking(move || {
+                            session.remote_abandon(
+                                SessionStatus::Cancelled,
+                                "cancelled by a client (no worker answered)".into(),
+                                store.as_ref() as &dyn RunStore,
+                            )
+                        })
+                        .await?;
+                        return Ok(());
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Follows a sweep's rows in the store into the job until it ends.
+async fn follow_sweep(store: Arc<PgStore>, job: Arc<SweepJob>) {
+    let mut after = 0i64;
+    let mut started = false;
+    loop {
+        if job.view().status.is_final() {
+            return;
+        }
+        let (s, id) = (store.clone(), job.id);
+        let rows = match tokio::task::spawn_blocking(move || s.rows_after(&id, after)).await {
+            Ok(Ok(rows)) => rows,
+            Ok(Err(e)) => {
+                tracing::warn!(sweep = %job.id, "could not read rows: {e}");
+                Vec::new()
+            }
+            Err(e) => {
+                tracing::error!(sweep = %job.id, "row reader failed: {e}");
+                return;
+            }
+        };
+        let full = rows.len() >= 5000;
+        let mut ended = None;
+        for (seq, row) in rows {
+            after = seq;
+            match serde_json::from_str::<VariantOutcome>(&row.row_json) {
+                Ok(outcome) => ended = ended.or(job.remote_record(outcome)),
+                Err(e) => tracing::error!(sweep = %job.id, "bad stored row: {e}"),
+            }
+        }
+        let now = crate::engine::unix_now_s();
+        if !started && after > 0 {
+            started = true;
+            let (s, id) = (store.clone(), job.id);
+            let _ = tokio::task::spawn_blocking(move || s.mark_sweep(&id, "running", now)).await;
+        }
+        if let Some(status) = ended {
+            let (s, id) = (store.clone(), job.id);
+            let _ =
+                tokio::task::spawn_blocking(move || s.mark_sweep(&id, status.as_str(), now)).await;
+            return;
+        }
+        if !full {
+            tokio::time::sleep(ROWS_POLL).await;
+        }
+    }
+}

@@ -1,0 +1,360 @@
+//! Cluster mode end to end: a real `nats-server` (JetStream, started here per test on a free
+//! loopback port) and a real PostgreSQL (`.ci/services.sh` starts one; each test gets its own
+//! database), with several real `shoal serve --role api|worker` processes on loopback. Clients
+//! use HTTP and real WebSockets through the API nodes.
+//!
+//! Needs `SHOAL_TEST_DATABASE_URL` (an admin URL of the server) and `SHOAL_TEST_NATS_SERVER`
+//! (the binary), which `. .ci/services.sh` sets. Without them the tests say so and pass,
+//! unless `SHOAL_REQUIRE_CLUSTER=1` (set by `.ci/test`, so CI cannot skip them).
+
+use futures_util::StreamExt;
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use tokio_tungstenite::tungstenite::Message;
+
+mod common;
+use common::Served;
+
+/// Seconds a worker may go silent before its work is redelivered, in these tests.
+const ACK_WAIT_S: &str = "2";
+
+struct Services {
+    nats: Child,
+    nats_url: String,
+    database_url: String,
+    dir: PathBuf,
+}
+
+impl Drop for Services {
+    fn drop(&mut self) {
+        let _ = self.nats.kill();
+        let _ = self.nats.wait();
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A fresh nats-server and a fresh database, or `None` (skipped) when the environment has
+/// neither.
+fn services(tag: &str) -> Option<Services> {
+    let (Ok(admin_url), Ok(nats_bin)) =
+        (std::env::var("SHOAL_TEST_DATABASE_URL"), std::env::var("SHOAL_TEST_NATS_SERVER"))
+    else {
+        assert!(
+            std::env::var("SHOAL_REQUIRE_CLUSTER").is_err(),
+            "SHOAL_REQUIRE_CLUSTER is set but SHOAL_TEST_DATABASE_URL / SHOAL_TEST_NATS_SERVER \
+             are not: source .ci/services.sh first"
+        );
+        eprintln!("cluster test `{tag}` skipped: source .ci/services.sh to run it");
+        return None;
+    };
+    let dir = std::env::temp_dir().join(format!("shoal-cluster-{tag}-{}", uuid::Uuid::new_v4()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let port = free_port();
+    let nats = Command::new(nats_bin)
+        .args(["-js", "-a", "127.0.0.1", "-p", &port.to_string(), "-sd"])
+        .arg(dir.join("nats"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start nats-server");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "nats-server did not listen");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let db = format!("shoal_{}_{}", tag, uuid::Uuid::new_v4().simple());
+    let made = Command::new("psql")
+        .arg(&admin_url)
+        .args(["-q", "-c", &format!("CREATE DATABASE {db}")])
+        .status()
+        .expect("run psql");
+    assert!(made.success(), "could not create the test database");
+    let base = admin_url.rsplit_once('/').map_or(admin_url.as_str(), |(b, _)| b).to_string();
+    Some(Services {
+        nats,
+        nats_url: format!("nats://127.0.0.1:{port}"),
+        database_url: format!("{base}/{db}"),
+        dir,
+    })
+}
+
+impl Services {
+    fn node(&self, role: &str, extra: &[&str]) -> Served {
+        let mut args = vec![
+            "serve",
+            "--role",
+            role,
+            "--bind",
+            "127.0.0.1:0",
+            "--nats",
+            &self.nats_url,
+            "--database",
+            &self.database_url,
+            "--ack-wait-s",
+            ACK_WAIT_S,
+        ];
+        args.extend_from_slice(extra);
+        Served::spawn(&args)
+    }
+}
+
+impl Served {
+    async fn json(&self, path: &str) -> Value {
+        let r = self.get(path).await;
+        assert_eq!(r.status(), 200, "GET {path}");
+        r.json().await.unwrap()
+    }
+
+    async fn text(&self, path: &str) -> String {
+        let r = self.get(path).await;
+        assert_eq!(r.status(), 200, "GET {path}");
+        r.text().await.unwrap()
+    }
+
+    async fn created(&self, path: &str, body: &Value) -> String {
+        let r = self.post(path, body).await;
+        assert_eq!(r.status(), 201, "POST {path}");
+        let v: Value = r.json().await.unwrap();
+        v["id"].as_str().unwrap().to_string()
+    }
+
+    async fn wait_for(&self, path: &str, secs: u64, done: impl Fn(&Value) -> bool) -> Value {
+        let deadline = Instant::now() + Duration::from_secs(secs);
+        loop {
+            let v = self.json(path).await;
+            if done(&v) {
+                return v;
+            }
+            assert!(Instant::now() < deadline, "timed out waiting on {path}: {v}");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    /// A counter of the worker's `/metrics`.
+    async fn counter(&self, name: &str) -> f64 {
+        let text = self.text("/metrics").await;
+        text.lines()
+            .find_map(|l| l.strip_prefix(name).and_then(|v| v.trim().parse().ok()))
+            .unwrap_or_else(|| panic!("no {name} in {text}"))
+    }
+}
+
+/// A whole stream, read through the API node's WebSocket: every frame's step, the `end`.
+async fn stream(base: &str, id: &str) -> (Vec<u64>, Value) {
+    let url = format!("{}/api/v1/sessions/{id}/stream", base.replace("http://", "ws://"));
+    let (mut ws, _) = tokio_tungstenite::connect_async(url).await.expect("WebSocket");
+    let mut steps = Vec::new();
+    loop {
+        let msg = tokio::time::timeout(Duration::from_secs(120), ws.next())
+            .await
+            .expect("the stream stalled")
+            .expect("the stream closed before `end`")
+            .expect("WebSocket error");
+        let Message::Text(t) = msg else { continue };
+        let v: Value = serde_json::from_str(t.as_str()).unwrap();
+        match v["type"].as_str() {
+            Some("frame") => steps.push(v["step"].as_u64().unwrap()),
+            Some("end") => return (steps, v),
+            _ => {}
+        }
+    }
+}
+
+/// The paper scenario cut to `duration_s`, paced at `rtf` times real time.
+fn session_doc(duration_s: f64, rtf: f64) -> Value {
+    let out =
+        Command::new(env!("CARGO_BIN_EXE_shoal")).args(["preset", "paper-fig1"]).output().unwrap();
+    let mut doc: Value = serde_json::from_slice(&out.stdout).unwrap();
+    doc["duration_s"] = json!(duration_s);
+    doc["realtime_factor"] = json!(rtf);
+    doc
+}
+
+/// 2 gains × `samples` draws of the start, the paper scenario cut to 30 s.
+fn sweep_doc(samples: u64) -> Value {
+    json!({
+        "base": "paper-fig1",
+        "vary": [
+            {"path": "duration_s", "values": [30.0]},
+            {"path": "control.gains.k_R", "values": [1.0, 1.7]},
+            {"path": "vehicles[*].initial.position_m[0]", "normal": {"mean": 0, "std": 2}, "offset": true}
+        ],
+        "samples": samples,
+        "seed": 11
+    })
+}
+
+/// `shoal sweep` on `doc`: the CSV.
+fn cli_sweep(doc: &Value, dir: &Path) -> String {
+    let file = dir.join("sweep.json");
+    std::fs::write(&file, doc.to_string()).unwrap();
+    let out = dir.join("results.csv");
+    let run = Command::new(env!("CARGO_BIN_EXE_shoal"))
+        .arg("sweep")
+        .arg(&file)
+        .arg("--out")
+        .arg(&out)
+        .args(["--workers", "1"])
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    std::fs::read_to_string(out).unwrap()
+}
+
+/// `shoal run` on `doc`: the trajectory CSV.
+fn cli_run(doc: &Value, dir: &Path) -> String {
+    let file = dir.join("scenario.json");
+    std::fs::write(&file, doc.to_string()).unwrap();
+    let out = dir.join("run.csv");
+    let run = Command::new(env!("CARGO_BIN_EXE_shoal"))
+        .arg("run")
+        .arg(&file)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    std::fs::read_to_string(out).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_worker_loses_nothing_and_the_results_are_the_single_node_ones() {
+    let Some(svc) = services("kill") else { return };
+    let api = svc.node("api", &[]);
+    let a = svc.node("worker", &["--workers", "1"]);
+    let b = svc.node("worker", &["--workers", "1"]);
+
+    // 200 variants and 10 live sessions (paced at 10× real time: 40 s take 4 s).
+    let sweep = sweep_doc(100);
+    let sweep_id = api.created("/api/v1/sweeps", &sweep).await;
+    let session = session_doc(40.0, 10.0);
+    let mut ids = Vec::new();
+    for _ in 0..10 {
+        ids.push(api.created("/api/v1/sessions", &session).await);
+    }
+    let streams: Vec<_> = ids
+        .iter()
+        .map(|id| {
+            let (base, id) = (api.base.clone(), id.clone());
+            tokio::spawn(async move { stream(&base, &id).await })
+        })
+        .collect();
+
+    // Kill worker A while it runs sessions and the sweep is part done.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let done = api.json(&format!("/api/v1/sweeps/{sweep_id}")).await["done"].as_u64().unwrap();
+        let running_on_a = a.counter("shoal_worker_sessions_running").await;
+        if done >= 20 && running_on_a >= 1.0 {
+            eprintln!(
+                "killing worker A: {done} rows stored, {running_on_a} sessions running on it"
+            );
+            break;
+        }
+        assert!(Instant::now() < deadline, "worker A never held a session mid-sweep");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let a_ended_before = a.counter("shoal_worker_sessions_ended_total").await;
+    a.kill_9();
+
+    // Every stream: frames from step 0, strictly increasing (ordered, no duplicates), all of
+    // them, and one `end`: completed.
+    let expected_frames = 40.0 / 0.1 + 1.0;
+    for (id, s) in ids.iter().zip(streams) {
+        let (steps, end) = s.await.unwrap();
+        assert_eq!(end["status"], "completed", "session {id}: {end}");
+        assert_eq!(steps.first(), Some(&0), "session {id} starts at step 0");
+        assert!(steps.windows(2).all(|w| w[0] < w[1]), "session {id}: steps out of order");
+        assert_eq!(steps.len() as f64, expected_frames, "session {id}: every frame once");
+    }
+    // The sessions A held were redelivered to B and run there.
+    let b_ended = b.counter("shoal_worker_sessions_ended_total").await;
+    assert_eq!(b_ended + a_ended_before, 10.0, "every session ended once on a live worker");
+
+    let info = api
+        .wait_for(&format!("/api/v1/sweeps/{sweep_id}"), 180, |v| v["status"] == "completed")
+        .await;
+    assert_eq!(info["done"], 200);
+
+    // Results equal a single-node run of the same inputs, byte for byte.
+    let csv = api.text(&format!("/api/v1/sweeps/{sweep_id}/results?format=csv")).await;
+    let variants: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(variants.len(), 200, "no variant missing or twice");
+    let want: Vec<String> = (0..200).map(|k| k.to_string()).collect();
+    assert_eq!(variants, want);
+    assert_eq!(csv, cli_sweep(&sweep, &svc.dir), "the cluster's results are the CLI's");
+    let mut unpaced = session.clone();
+    unpaced["realtime_factor"] = Value::Null;
+    let reference = cli_run(&unpaced, &svc.dir);
+    for id in &ids {
+        let v = api.json(&format!("/api/v1/sessions/{id}")).await;
+        assert_eq!(v["status"], "completed");
+        let traj = api.text(&format!("/api/v1/sessions/{id}/trajectory")).await;
+        assert_eq!(traj, reference, "session {id}'s stored run is the CLI's");
+    }
+    b.stop();
+    api.stop();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn any_api_node_streams_any_session_and_cancel_reaches_the_worker() {
+    let Some(svc) = services("nodes") else { return };
+    let first = svc.node("api", &[]);
+    let second = svc.node("api", &[]);
+    let worker = svc.node("worker", &["--workers", "1"]);
+
+    // Started through the first node, streamed (from step 0) through the second.
+    let doc = session_doc(20.0, 10.0);
+    let id = first.created("/api/v1/sessions", &doc).await;
+    let (via_second, via_first) = tokio::join!(stream(&second.base, &id), stream(&first.base, &id));
+    assert_eq!(via_second.1["status"], "completed");
+    assert_eq!(via_second.0.first(), Some(&0));
+    assert_eq!(via_second.0, via_first.0, "both nodes stream the same frames");
+    assert_eq!(via_second.0.len(), 201);
+    let on_second = second.json(&format!("/api/v1/sessions/{id}")).await;
+    assert_eq!(on_second["status"], "completed");
+    // A late joiner on the second node after the end gets the whole run too.
+    let (late, end) = stream(&second.base, &id).await;
+    assert_eq!(late, via_first.0);
+    assert_eq!(end["status"], "completed");
+
+    // Cancel through the second node reaches the worker, which ends the run with its summary.
+    let slow = session_doc(600.0, 5.0);
+    let id = first.created("/api/v1/sessions", &slow).await;
+    second.wait_for(&format!("/api/v1/sessions/{id}"), 30, |v| v["status"] == "running").await;
+    let t0 = Instant::now();
+    let r = second.post(&format!("/api/v1/sessions/{id}/cancel"), &json!({})).await;
+    assert_eq!(r.status(), 200);
+    let v =
+        first.wait_for(&format!("/api/v1/sessions/{id}"), 10, |v| v["status"] == "cancelled").await;
+    assert!(t0.elapsed() < Duration::from_secs(3), "cancel took {:?}", t0.elapsed());
+    assert!(v["summary"].is_object(), "the worker's summary came back: {v}");
+    worker.stop();
+    second.stop();
+    first.stop();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn work_whose_workers_keep_dying_fails_with_a_reason() {
+    let Some(svc) = services("poison") else { return };
+    let api = svc.node("api", &[]);
+    // One delivery allowed: the worker that gets it a second time gives it up.
+    let doc = session_doc(600.0, 1.0);
+    let id = api.created("/api/v1/sessions", &doc).await;
+    let doomed = svc.node("worker", &["--workers", "1", "--max-deliveries", "1"]);
+    api.wait_for(&format!("/api/v1/sessions/{id}"), 30, |v| v["status"] == "running").await;
+    doomed.kill_9();
+    let heir = svc.node("worker", &["--workers", "1", "--max-deliveries", "1"]);
+    let v = api.wait_for(&format!("/api/v1/sessions/{id}"), 30, |v| v["status"] == "failed").await;
+    let reason = v["reason"].as_str().unwrap();
+    assert!(reason.contains("worker was lost 1 times"), "{reason}");
+    assert_eq!(heir.counter("shoal_worker_given_up_total").await, 1.0);
+    heir.stop();
+    api.stop();
+}
