@@ -303,7 +303,7 @@ async fn a_killed_worker_loses_nothing_and_the_results_are_the_single_node_ones(
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn any_api_node_streams_any_session_and_cancel_reaches_the_worker() {
+async fn any_api_node_serves_any_session_or_sweep_and_cancel_reaches_the_worker() {
     let Some(svc) = services("nodes") else { return };
     let first = svc.node("api", &[]);
     let second = svc.node("api", &[]);
@@ -323,6 +323,15 @@ async fn any_api_node_streams_any_session_and_cancel_reaches_the_worker() {
     let (late, end) = stream(&second.base, &id).await;
     assert_eq!(late, via_first.0);
     assert_eq!(end["status"], "completed");
+
+    // A sweep admitted by the first node is found, followed and read through the second.
+    let sweep_id = first.created("/api/v1/sweeps", &sweep_doc(3)).await;
+    let on_second = second
+        .wait_for(&format!("/api/v1/sweeps/{sweep_id}"), 60, |v| v["status"] == "completed")
+        .await;
+    assert_eq!(on_second["done"], 6);
+    let results = format!("/api/v1/sweeps/{sweep_id}/results?format=csv");
+    assert_eq!(second.text(&results).await, first.text(&results).await);
 
     // Cancel through the second node reaches the worker, which ends the run with its summary.
     let slow = session_doc(600.0, 5.0);

@@ -22,6 +22,9 @@ const CANCEL_ANSWER_WAIT: Duration = Duration::from_secs(5);
 /// How often a followed sweep's new rows are read from the store.
 const ROWS_POLL: Duration = Duration::from_millis(200);
 
+/// Pause before a lost run subscription is opened again.
+const RESUBSCRIBE_AFTER: Duration = Duration::from_secs(1);
+
 /// Variant messages published before their acks are awaited.
 const PUBLISH_WINDOW: usize = 1024;
 
@@ -83,8 +86,21 @@ impl Remote for Broker {
         }
         let (runs, store, session) = (self.conn.runs.clone(), self.store.clone(), session.clone());
         self.runtime.spawn(async move {
-            if let Err(e) = follow_session(runs, store, &session).await {
-                tracing::error!(session = %session.id, "lost the run's stream: {e}");
+            // Step 0 is in the log from admission; a redelivered run repeats the steps before
+            // the last applied, and so does a replay after a lost subscription.
+            let mut applied = 0u64;
+            loop {
+                match follow_session(&runs, &store, &session, &mut applied).await {
+                    Ok(()) => return,
+                    Err(e) if session.status().is_final() => {
+                        tracing::warn!(session = %session.id, "run stream: {e}");
+                        return;
+                    }
+                    Err(e) => {
+                        tracing::warn!(session = %session.id, "lost the run stream, replaying: {e}");
+                        tokio::time::sleep(RESUBSCRIBE_AFTER).await;
+                    }
+                }
             }
         });
         Ok(())
@@ -155,9 +171,10 @@ fn from_unix_s(s: f64) -> SystemTime {
 /// Follows a session's run subject from its first message into the session, until the run
 /// ends (here or on its worker).
 async fn follow_session(
-    runs: async_nats::jetstream::stream::Stream,
-    store: Arc<PgStore>,
+    runs: &async_nats::jetstream::stream::Stream,
+    store: &Arc<PgStore>,
     session: &Arc<Session>,
+    applied: &mut u64,
 ) -> Result<(), super::BrokerError> {
     let consumer = runs
         .create_consumer(consumer::pull::OrderedConfig {
@@ -167,8 +184,6 @@ async fn follow_session(
         })
         .await?;
     let mut messages = consumer.messages().await?;
-    // Step 0 is in the log from admission; a redelivered run repeats the steps before it.
-    let mut applied = 0u64;
     let mut cancel_deadline = None;
     let mut tick = tokio::time::interval(Duration::from_millis(250));
     loop {
@@ -194,10 +209,10 @@ async fn follow_session(
                             .and_then(|h| h.get(STEP_HEADER))
                             .and_then(|v| v.as_str().parse::<u64>().ok())
                             .unwrap_or(0);
-                        if step > applied {
-                            let batch = codec::decode_batch(&message.payload, applied)?;
+                        if step > *applied {
+                            let batch = codec::decode_batch(&message.payload, *applied)?;
                             session.remote_append(batch, step);
-                            applied = step;
+                            *applied = step;
                         }
                     }
                     "end" => {

@@ -977,6 +977,21 @@ impl Engine {
         self.inner.sweep(id)
     }
 
+    /// The sweep with this id; on a cluster's API node, one that another node admitted is
+    /// looked up in the shared store and followed from here on. Blocking I/O on a miss.
+    pub fn find_sweep(&self, id: &Uuid) -> Result<Option<Arc<SweepJob>>, StoreError> {
+        if let Some(s) = self.sweep(id) {
+            return Ok(Some(s));
+        }
+        let (Some(_), Some(store)) = (&self.inner.remote, &self.inner.durable) else {
+            return Ok(None);
+        };
+        match store.load_sweep(id)? {
+            Some(stored) => self.inner.restore_sweep(stored),
+            None => Ok(None),
+        }
+    }
+
     /// Every sweep, oldest first.
     pub fn sweeps(&self) -> Vec<Arc<SweepJob>> {
         self.inner.sweeps()

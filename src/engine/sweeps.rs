@@ -356,65 +356,82 @@ impl EngineInner {
     /// At start-up: brings back every stored sweep; unfinished ones carry on where they were.
     pub(crate) fn recover_sweeps(&self) -> Result<(), StoreError> {
         let Some(store) = &self.durable else { return Ok(()) };
-        let limits = &self.config.limits;
         let (mut resumed, mut ended) = (0usize, 0usize);
         for s in store.load_sweeps()? {
-            let status = SweepStatus::parse(&s.status)
-                .ok_or_else(|| StoreError::Corrupt(format!("sweep status `{}`", s.status)))?;
-            let plan = crate::sim::sweep::parse_sweep(&s.document)
-                .and_then(|doc| Sweep::new(doc, limits, u64::MAX));
-            let sweep = match plan {
-                Ok(p) => p,
-                Err(e) => {
-                    // A document this build no longer accepts: keep nothing half-alive.
-                    tracing::warn!(sweep = %s.id, "stored sweep no longer valid, cancelled: {e}");
-                    store.mark_sweep(
-                        &s.id,
-                        "cancelled",
-                        super::durable::unix_s(std::time::SystemTime::now()),
-                    )?;
-                    continue;
-                }
-            };
-            // The submitter's own caps are not stored: a resumed sweep runs under the engine's.
-            let job =
-                SweepJob::new(s.id, s.owner, s.document.into(), sweep, s.created_unix_s, *limits);
-            for r in s.rows {
-                let row: VariantOutcome = serde_json::from_str(&r.row_json)
-                    .map_err(|e| StoreError::Corrupt(format!("sweep row: {e}")))?;
-                job.record(row, false);
-            }
-            {
-                let mut st = lock(&job.state);
-                st.started_unix_s = s.started_unix_s;
-                st.finished_unix_s = s.finished_unix_s;
-                st.status = match status {
-                    // Rows all there but the end not written (a crash in between).
-                    _ if st.rows.len() as u64 == job.sweep.total() => SweepStatus::Completed,
-                    SweepStatus::Running if st.rows.is_empty() => SweepStatus::Queued,
-                    other => other,
-                };
-            }
-            let job = Arc::new(job);
-            let live = !job.view().status.is_final();
-            lock(&self.sweeps.sweeps).push(job.clone());
-            if live {
-                resumed += 1;
-                match &self.remote {
-                    // Its variants are on the broker still: follow its rows.
-                    Some(remote) => {
-                        if let Err(e) = remote.dispatch_sweep(&job, false) {
-                            tracing::error!(sweep = %job.id, "cannot follow the sweep: {e}");
-                        }
-                    }
-                    None => self.scheduler.offer_sweep(job),
-                }
-            } else {
-                ended += 1;
+            match self.restore_sweep(s)? {
+                Some(job) if !job.view().status.is_final() => resumed += 1,
+                Some(_) => ended += 1,
+                None => {}
             }
         }
         tracing::info!(resumed, ended, "sweeps recovered from the store");
         Ok(())
+    }
+
+    /// Brings one stored sweep back into the registry; an unfinished one carries on where it
+    /// was (here, or followed from the broker on a cluster's API node). `None`: its document
+    /// no longer validates (it is cancelled).
+    pub(crate) fn restore_sweep(
+        &self,
+        s: crate::store::StoredSweep,
+    ) -> Result<Option<Arc<SweepJob>>, StoreError> {
+        let Some(store) = &self.durable else { return Ok(None) };
+        let limits = &self.config.limits;
+        let status = SweepStatus::parse(&s.status)
+            .ok_or_else(|| StoreError::Corrupt(format!("sweep status `{}`", s.status)))?;
+        let plan = crate::sim::sweep::parse_sweep(&s.document)
+            .and_then(|doc| Sweep::new(doc, limits, u64::MAX));
+        let sweep = match plan {
+            Ok(p) => p,
+            Err(e) => {
+                // A document this build no longer accepts: keep nothing half-alive.
+                tracing::warn!(sweep = %s.id, "stored sweep no longer valid, cancelled: {e}");
+                store.mark_sweep(
+                    &s.id,
+                    "cancelled",
+                    super::durable::unix_s(std::time::SystemTime::now()),
+                )?;
+                return Ok(None);
+            }
+        };
+        // The submitter's own caps are not stored: a resumed sweep runs under the engine's.
+        let job = SweepJob::new(s.id, s.owner, s.document.into(), sweep, s.created_unix_s, *limits);
+        for r in s.rows {
+            let row: VariantOutcome = serde_json::from_str(&r.row_json)
+                .map_err(|e| StoreError::Corrupt(format!("sweep row: {e}")))?;
+            job.record(row, false);
+        }
+        {
+            let mut st = lock(&job.state);
+            st.started_unix_s = s.started_unix_s;
+            st.finished_unix_s = s.finished_unix_s;
+            st.status = match status {
+                // Rows all there but the end not written (a crash in between).
+                _ if st.rows.len() as u64 == job.sweep.total() => SweepStatus::Completed,
+                SweepStatus::Running if st.rows.is_empty() => SweepStatus::Queued,
+                other => other,
+            };
+        }
+        let job = Arc::new(job);
+        {
+            let mut sweeps = lock(&self.sweeps.sweeps);
+            if let Some(existing) = sweeps.iter().find(|j| j.id == job.id) {
+                return Ok(Some(existing.clone())); // another request restored it first
+            }
+            sweeps.push(job.clone());
+        }
+        if !job.view().status.is_final() {
+            match &self.remote {
+                // Its variants are on the broker still: follow its rows.
+                Some(remote) => {
+                    if let Err(e) = remote.dispatch_sweep(&job, false) {
+                        tracing::error!(sweep = %job.id, "cannot follow the sweep: {e}");
+                    }
+                }
+                None => self.scheduler.offer_sweep(job.clone()),
+            }
+        }
+        Ok(Some(job))
     }
 
     /// The sweep with this id.

@@ -92,11 +92,20 @@ impl<S: Send + Sync> FromRequestParts<S> for VariantNo {
     }
 }
 
-fn find(state: &AppState, caller: &Caller, id: &Uuid) -> Result<Arc<SweepJob>, ApiError> {
-    state
-        .engine
-        .sweep(id)
-        .filter(|s| caller.may_access(s.owner.as_deref()))
+/// The sweep `id` if the caller may see it. On a cluster's API node a sweep admitted by
+/// another node is looked up in the shared store (and followed from then on).
+async fn find(state: &AppState, caller: &Caller, id: &Uuid) -> Result<Arc<SweepJob>, ApiError> {
+    let job = match state.engine.sweep(id) {
+        Some(j) => Some(j),
+        None if state.engine.is_remote() => {
+            let (engine, id) = (state.engine.clone(), *id);
+            blocking(move || engine.find_sweep(&id))
+                .await?
+                .map_err(|e| ApiError::Internal(format!("looking the sweep up: {e}")))?
+        }
+        None => None,
+    };
+    job.filter(|s| caller.may_access(s.owner.as_deref()))
         .ok_or_else(|| ApiError::NotFound(format!("no sweep `{id}`")))
 }
 
@@ -212,7 +221,7 @@ pub async fn get_sweep(
     caller: Caller,
     SweepId(id): SweepId,
 ) -> Result<Json<SweepInfo>, ApiError> {
-    let job = find(&state, &caller, &id)?;
+    let job = find(&state, &caller, &id).await?;
     Ok(Json(SweepInfo::of(&job)))
 }
 
@@ -258,7 +267,7 @@ pub async fn get_results(
     SweepId(id): SweepId,
     ApiQuery(q): ApiQuery<ResultsParams>,
 ) -> Result<Response, ApiError> {
-    let job = find(&state, &caller, &id)?;
+    let job = find(&state, &caller, &id).await?;
     let limit = q.limit.unwrap_or(1000);
     if limit == 0 || limit > 10_000 {
         return Err(ApiError::BadRequest("`limit` must be in 1..=10000".into()));
@@ -308,7 +317,7 @@ pub async fn get_aggregate(
     caller: Caller,
     SweepId(id): SweepId,
 ) -> Result<Json<SweepAggregates>, ApiError> {
-    let job = find(&state, &caller, &id)?;
+    let job = find(&state, &caller, &id).await?;
     let out = blocking(move || {
         let rows = job.rows_by_variant();
         SweepAggregates {
@@ -333,7 +342,7 @@ pub async fn cancel_sweep(
     caller: Caller,
     SweepId(id): SweepId,
 ) -> Result<Json<SweepInfo>, ApiError> {
-    let job = find(&state, &caller, &id)?;
+    let job = find(&state, &caller, &id).await?;
     let engine = state.engine.clone();
     let job = blocking(move || engine.cancel_sweep(&job).map(|()| job)).await??;
     Ok(Json(SweepInfo::of(&job)))
@@ -351,7 +360,7 @@ pub async fn delete_sweep(
     caller: Caller,
     SweepId(id): SweepId,
 ) -> Result<StatusCode, ApiError> {
-    find(&state, &caller, &id)?;
+    find(&state, &caller, &id).await?;
     let engine = state.engine.clone();
     blocking(move || engine.delete_sweep(&id)).await??;
     Ok(StatusCode::NO_CONTENT)
@@ -382,7 +391,7 @@ pub async fn get_variant(
     SweepId(id): SweepId,
     VariantNo(k): VariantNo,
 ) -> Result<Json<serde_json::Value>, ApiError> {
-    let job = find(&state, &caller, &id)?;
+    let job = find(&state, &caller, &id).await?;
     variant_of(&job, k)?;
     Ok(Json(job.sweep.variant(k).document))
 }
@@ -405,7 +414,7 @@ pub async fn create_variant_session(
     SweepId(id): SweepId,
     VariantNo(k): VariantNo,
 ) -> Result<Response, ApiError> {
-    let job = find(&state, &caller, &id)?;
+    let job = find(&state, &caller, &id).await?;
     variant_of(&job, k)?;
     let engine = state.engine.clone();
     let session = blocking(move || -> Result<_, ApiError> {

@@ -199,6 +199,10 @@ pub trait RunStore: Send + Sync + std::fmt::Debug {
     fn mark_sweep(&self, id: &Uuid, status: &str, at_unix_s: f64) -> Result<(), StoreError>;
     /// Appends result rows (a row already stored for its variant is kept, not duplicated).
     fn record_sweep_rows(&self, id: &Uuid, rows: &[StoredRow]) -> Result<(), StoreError>;
+    /// One sweep with its rows (`None`: no such sweep).
+    fn load_sweep(&self, id: &Uuid) -> Result<Option<StoredSweep>, StoreError> {
+        Ok(self.load_sweeps()?.into_iter().find(|s| s.id == *id))
+    }
     /// Every sweep with its rows, oldest first.
     fn load_sweeps(&self) -> Result<Vec<StoredSweep>, StoreError>;
     /// Deletes a sweep and its rows.

@@ -557,6 +557,43 @@ impl RunStore for PgStore {
             .collect()
     }
 
+    fn load_sweep(&self, id: &Uuid) -> Result<Option<StoredSweep>, StoreError> {
+        let pool = self.pool.clone();
+        let key = id.to_string();
+        let (head, rows) = self.run(async move {
+            let head: Option<SweepHead> = sqlx::query_as(
+                "SELECT id, owner, document, status, created_unix_s, started_unix_s,
+                        finished_unix_s FROM sweeps WHERE id = $1",
+            )
+            .bind(&key)
+            .fetch_optional(&pool)
+            .await?;
+            let rows: Vec<(i64, String)> = sqlx::query_as(
+                "SELECT variant, row_json FROM sweep_rows WHERE sweep_id = $1 ORDER BY seq",
+            )
+            .bind(&key)
+            .fetch_all(&pool)
+            .await?;
+            Ok((head, rows))
+        })?;
+        let Some((_, owner, document, status, created, started, finished)) = head else {
+            return Ok(None);
+        };
+        Ok(Some(StoredSweep {
+            id: *id,
+            owner,
+            document,
+            status,
+            created_unix_s: created,
+            started_unix_s: started,
+            finished_unix_s: finished,
+            rows: rows
+                .into_iter()
+                .map(|(variant, row_json)| StoredRow { variant: variant as u64, row_json })
+                .collect(),
+        }))
+    }
+
     fn delete_sweep(&self, id: &Uuid) -> Result<(), StoreError> {
         let pool = self.pool.clone();
         let id = id.to_string();
