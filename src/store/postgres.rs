@@ -137,6 +137,8 @@ impl PgStore {
                 .bind(SCHEMA_LOCK)
                 .execute(&mut *tx)
                 .await?;
+            // Tables that exist already are no news (every process runs this at start).
+            tx.execute("SET LOCAL client_min_messages = warning").await?;
             tx.execute(SCHEMA).await?;
             tx.commit().await?;
             Ok::<_, sqlx::Error>(pool)
