@@ -367,3 +367,32 @@ async fn work_whose_workers_keep_dying_fails_with_a_reason() {
     heir.stop();
     api.stop();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_api_node_killed_mid_run_follows_its_work_again_after_a_restart() {
+    let Some(svc) = services("restart") else { return };
+    let api = svc.node("api", &[]);
+    let worker = svc.node("worker", &["--workers", "1"]);
+    let doc = session_doc(20.0, 5.0);
+    let mut ids = Vec::new();
+    for _ in 0..3 {
+        ids.push(api.created("/api/v1/sessions", &doc).await);
+    }
+    let sweep = sweep_doc(10);
+    let sweep_id = api.created("/api/v1/sweeps", &sweep).await;
+    api.wait_for(&format!("/api/v1/sessions/{}", ids[0]), 30, |v| v["status"] == "running").await;
+    api.kill_9();
+
+    // The work went on meanwhile; the new node follows it from the broker and the store.
+    let api = svc.node("api", &[]);
+    for id in &ids {
+        let (steps, end) = stream(&api.base, id).await;
+        assert_eq!(end["status"], "completed", "session {id}: {end}");
+        assert_eq!(steps, (0..=200).map(|k| k * 10).collect::<Vec<u64>>(), "session {id}");
+    }
+    api.wait_for(&format!("/api/v1/sweeps/{sweep_id}"), 60, |v| v["status"] == "completed").await;
+    let csv = api.text(&format!("/api/v1/sweeps/{sweep_id}/results?format=csv")).await;
+    assert_eq!(csv, cli_sweep(&sweep, &svc.dir));
+    worker.stop();
+    api.stop();
+}
