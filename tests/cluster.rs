@@ -396,3 +396,26 @@ async fn an_api_node_killed_mid_run_follows_its_work_again_after_a_restart() {
     worker.stop();
     api.stop();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restored_sweep_whose_variants_were_lost_is_published_again() {
+    let Some(svc) = services("republish") else { return };
+    let api = svc.node("api", &[]);
+    let sweep = sweep_doc(5);
+    let sweep_id = api.created("/api/v1/sweeps", &sweep).await;
+    api.kill_9();
+    // As if the node had died before its messages reached the stream: none are left.
+    let config = shoal::cluster::ClusterConfig::new(&svc.nats_url, &svc.database_url);
+    let conn = shoal::cluster::Connection::open(&config).await.expect("nats");
+    let subject = shoal::cluster::variant_subject(&sweep_id.parse().unwrap());
+    let purged = conn.work.purge().filter(subject).await.expect("purge");
+    assert_eq!(purged.purged, 10, "the 10 variants were on the stream");
+
+    let api = svc.node("api", &[]);
+    let worker = svc.node("worker", &["--workers", "1"]);
+    api.wait_for(&format!("/api/v1/sweeps/{sweep_id}"), 60, |v| v["status"] == "completed").await;
+    let csv = api.text(&format!("/api/v1/sweeps/{sweep_id}/results?format=csv")).await;
+    assert_eq!(csv, cli_sweep(&sweep, &svc.dir));
+    worker.stop();
+    api.stop();
+}

@@ -117,34 +117,22 @@ impl Remote for Broker {
 
     fn dispatch_sweep(&self, job: &Arc<SweepJob>, publish: bool) -> Result<(), String> {
         if publish {
-            let (js, id, total, limits) =
-                (self.conn.js.clone(), job.id, job.sweep.total(), job.limits);
-            self.runtime.block_on(async move {
-                let subject = variant_subject(&id);
-                let mut pending = Vec::with_capacity(PUBLISH_WINDOW);
-                for k in 0..total {
-                    let mut headers = async_nats::HeaderMap::new();
-                    headers.insert("Nats-Msg-Id", format!("{id}.{k}").as_str());
-                    let work = VariantWork {
-                        sweep: id,
-                        k,
-                        max_steps: limits.max_steps,
-                        max_vehicles: limits.max_vehicles,
-                    };
-                    let body = serde_json::to_vec(&work).map_err(|e| e.to_string())?;
-                    let ack = js
-                        .publish_with_headers(subject.clone(), headers, body.into())
-                        .await
-                        .map_err(|e| e.to_string())?;
-                    pending.push(ack);
-                    if pending.len() == PUBLISH_WINDOW || k + 1 == total {
-                        for ack in pending.drain(..) {
-                            ack.await.map_err(|e| e.to_string())?;
-                        }
-                    }
+            let all: Vec<u64> = (0..job.sweep.total()).collect();
+            self.runtime.block_on(publish_variants(
+                self.conn.js.clone(),
+                job.clone(),
+                all,
+                true,
+            ))?;
+        } else {
+            // Restored after a restart: if variants were lost (the node died while publishing
+            // them), those without a row are published again.
+            let (work, js, job) = (self.conn.work.clone(), self.conn.js.clone(), job.clone());
+            self.runtime.spawn(async move {
+                if let Err(e) = republish_missing(work, js, job.clone()).await {
+                    tracing::error!(sweep = %job.id, "could not check the sweep's variants: {e}");
                 }
-                Ok::<_, String>(())
-            })?;
+            });
         }
         let (store, job) = (self.store.clone(), job.clone());
         self.runtime.spawn(async move { follow_sweep(store, job).await });
@@ -162,6 +150,71 @@ impl Remote for Broker {
         let message = ControlMessage::Cancel { reason: "cancelled by a client".into() };
         self.publish_control(sweep_control_subject(id), &message);
     }
+}
+
+/// Publishes variants `ks` of `job`, `PUBLISH_WINDOW` acks in flight at a time. With `dedup`
+/// each has the message id `<sweep>.<k>`, so a second publication within the stream's window
+/// is dropped; without, every message is new (a re-publication after a loss, whose ids the
+/// stream may still hold).
+async fn publish_variants(
+    js: async_nats::jetstream::Context,
+    job: Arc<SweepJob>,
+    ks: Vec<u64>,
+    dedup: bool,
+) -> Result<(), String> {
+    let (id, limits) = (job.id, job.limits);
+    let subject = variant_subject(&id);
+    let mut pending = Vec::with_capacity(PUBLISH_WINDOW);
+    let n = ks.len();
+    for (i, k) in ks.into_iter().enumerate() {
+        let mut headers = async_nats::HeaderMap::new();
+        if dedup {
+            headers.insert("Nats-Msg-Id", format!("{id}.{k}").as_str());
+        }
+        let work = VariantWork {
+            sweep: id,
+            k,
+            max_steps: limits.max_steps,
+            max_vehicles: limits.max_vehicles,
+        };
+        let body = serde_json::to_vec(&work).map_err(|e| e.to_string())?;
+        let ack = js
+            .publish_with_headers(subject.clone(), headers, body.into())
+            .await
+            .map_err(|e| e.to_string())?;
+        pending.push(ack);
+        if pending.len() == PUBLISH_WINDOW || i + 1 == n {
+            for ack in pending.drain(..) {
+                ack.await.map_err(|e| e.to_string())?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Publishes again the variants of a restored sweep that have neither a row nor a message.
+async fn republish_missing(
+    work: async_nats::jetstream::stream::Stream,
+    js: async_nats::jetstream::Context,
+    job: Arc<SweepJob>,
+) -> Result<(), super::BrokerError> {
+    let subject = variant_subject(&job.id);
+    let mut counts = work.info_with_subjects(&subject).await?;
+    let mut queued = 0usize;
+    while let Some(entry) = counts.next().await {
+        queued += entry?.1;
+    }
+    let done: std::collections::HashSet<u64> =
+        job.rows_by_variant().into_iter().map(|r| r.variant).collect();
+    let total = job.sweep.total();
+    if done.len() as u64 + queued as u64 >= total {
+        return Ok(());
+    }
+    // Which of them are still queued is not known: each not done is published again (a
+    // variant run twice is stored once).
+    let missing: Vec<u64> = (0..total).filter(|k| !done.contains(k)).collect();
+    tracing::warn!(sweep = %job.id, queued, done = done.len(), "publishing its variants again");
+    publish_variants(js, job, missing, false).await.map_err(Into::into)
 }
 
 fn from_unix_s(s: f64) -> SystemTime {
