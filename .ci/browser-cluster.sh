@@ -7,7 +7,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 . .ci/services.sh
 fail() { echo "browser-cluster: $*" >&2; echo "0 passed, 1 failed"; exit 1; }
-cargo build --release --bin shoal || fail "build failed"
+# .ci/run sets SHOAL_PREBUILT once the tests have built the release binary: building it again
+# with `cargo build` (another feature set: no dev-dependencies) would take minutes for nothing.
+if [ -z "${SHOAL_PREBUILT:-}" ] || [ ! -x "${CARGO_TARGET_DIR:-target}/release/shoal" ]; then
+  echo "== cargo build --release --bin shoal"
+  cargo build --release --bin shoal || fail "build failed"
+fi
 BIN="${CARGO_TARGET_DIR:-target}/release/shoal"
 free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
 NATS_PORT="$(free_port)"; API_PORT="$(free_port)"; WORKER_PORT="$(free_port)"
