@@ -330,6 +330,8 @@ async fn any_api_node_serves_any_session_or_sweep_and_cancel_reaches_the_worker(
         .wait_for(&format!("/api/v1/sweeps/{sweep_id}"), 60, |v| v["status"] == "completed")
         .await;
     assert_eq!(on_second["done"], 6);
+    // The first node reads the rows on its own poll: compare once it has them all too.
+    first.wait_for(&format!("/api/v1/sweeps/{sweep_id}"), 10, |v| v["status"] == "completed").await;
     let results = format!("/api/v1/sweeps/{sweep_id}/results?format=csv");
     assert_eq!(second.text(&results).await, first.text(&results).await);
 
