@@ -14,7 +14,7 @@ use super::codec::{
 use super::{ClusterConfig, Connection, KIND_HEADER, STEP_HEADER, run_subject};
 use crate::engine::{Engine, SessionStatus};
 use crate::sim::scenario::{Limits, parse_scenario};
-use crate::sim::sweep::{Sweep, VariantOutcome, VariantRun, VariantStatus, parse_sweep};
+use crate::sim::sweep::{Sweep, VariantOutcome, VariantRun, parse_sweep};
 use crate::store::{PgStore, RunEnd, RunStore, StoredRow};
 use async_nats::jetstream::{AckKind, Message};
 use futures_util::StreamExt;
@@ -69,9 +69,7 @@ struct Inner {
     closing: AtomicBool,
 }
 
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
-}
+use crate::engine::lock;
 
 impl Worker {
     /// Connects to the broker and the store; `engine` runs the sessions (in memory).
@@ -394,16 +392,13 @@ impl Worker {
         let delivered = message.info().map_or(1, |i| i.delivered);
         let row = if delivered > i64::from(inner.config.max_deliveries) {
             inner.metrics.given_up.fetch_add(1, Ordering::Relaxed);
-            Some(VariantOutcome {
-                variant: k,
-                values: plan.variant(k).values,
-                status: VariantStatus::Failed,
-                reason: Some(format!(
+            Some(plan.failed_row(
+                k,
+                format!(
                     "its worker was lost {} times (the most deliveries allowed)",
                     inner.config.max_deliveries
-                )),
-                metrics: vec![None; plan.metric_names().len()],
-            })
+                ),
+            ))
         } else {
             let limits = Limits { max_steps: work.max_steps, max_vehicles: work.max_vehicles };
             let chunk = (inner.engine.config().chunk_vehicle_steps
@@ -491,13 +486,7 @@ fn run_variant_blocking(
     stop: impl Fn() -> bool,
 ) -> Option<VariantOutcome> {
     use std::panic::{AssertUnwindSafe, catch_unwind};
-    let panicked = || VariantOutcome {
-        variant: k,
-        values: plan.variant(k).values,
-        status: VariantStatus::Failed,
-        reason: Some("internal error: the simulation panicked".into()),
-        metrics: vec![None; plan.metric_names().len()],
-    };
+    let panicked = || crate::engine::panicked_row(plan, k);
     let mut run = match catch_unwind(AssertUnwindSafe(|| VariantRun::start(plan, k, limits))) {
         Ok(Ok(run)) => run,
         Ok(Err(row)) => return Some(row),

@@ -22,6 +22,7 @@ pub(crate) use log::Pending;
 pub use log::{EndInfo, Entry, FrameLog, LogRead};
 pub use remote::{Control, Remote};
 pub use session::{Session, SessionFacts, SessionView};
+pub(crate) use sweeps::panicked as panicked_row;
 pub use sweeps::{SweepError, SweepJob, SweepStatus, SweepView};
 
 use crate::sim::scenario::{Limits, Scenario, ScenarioError};

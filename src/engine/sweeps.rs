@@ -570,12 +570,7 @@ impl SweepJob {
     }
 }
 
-fn panicked(sweep: &Sweep, k: u64) -> VariantOutcome {
-    VariantOutcome {
-        variant: k,
-        values: sweep.variant(k).values,
-        status: VariantStatus::Failed,
-        reason: Some("internal error: the simulation panicked".into()),
-        metrics: vec![None; sweep.metric_names().len()],
-    }
+/// The row of a variant whose simulation panicked.
+pub(crate) fn panicked(sweep: &Sweep, k: u64) -> VariantOutcome {
+    sweep.failed_row(k, "internal error: the simulation panicked".into())
 }

@@ -21,25 +21,11 @@ impl Served {
     /// Starts `shoal serve` with 2 workers over `data_dir`, with `extra` arguments, and waits
     /// until it listens.
     pub fn start(data_dir: &Path, extra: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_shoal"))
-            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "2", "--data-dir"])
-            .arg(data_dir)
-            .args(extra)
-            .env("RUST_LOG", "warn")
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("start shoal serve");
-        // The server prints `shoal: listening on http://ADDR` once it accepts connections.
-        let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
-        let base = loop {
-            let line = lines.next().expect("the server exited before listening").unwrap();
-            if let Some(url) = line.strip_prefix("shoal: listening on ") {
-                break url.to_string();
-            }
-        };
-        // Keep draining stderr so the server never blocks on a full pipe.
-        std::thread::spawn(move || for _ in lines {});
-        Self { child, base, http: reqwest::Client::new() }
+        let data_dir = data_dir.to_str().expect("a UTF-8 temporary path");
+        let mut args =
+            vec!["serve", "--bind", "127.0.0.1:0", "--workers", "2", "--data-dir", data_dir];
+        args.extend_from_slice(extra);
+        Self::spawn(&args)
     }
 
     /// Starts `shoal` with `args` (any `serve` role) and waits until it listens.

@@ -299,6 +299,18 @@ impl Sweep {
         &self.columns
     }
 
+    /// Variant `k`'s row when it could not run to an end of its own (its simulation
+    /// panicked, its workers kept dying): `failed`, with `reason` and no metrics.
+    pub fn failed_row(&self, k: u64, reason: String) -> VariantOutcome {
+        VariantOutcome {
+            variant: k,
+            values: self.variant(k).values,
+            status: VariantStatus::Failed,
+            reason: Some(reason),
+            metrics: vec![None; self.metric_names.len()],
+        }
+    }
+
     /// Names of the metrics of each row.
     pub fn metric_names(&self) -> &[String] {
         &self.metric_names
