@@ -46,8 +46,12 @@ let expected422 = 2;
 page.on('console', (m) => { if (m.type() === 'error' && !expected(m.text())) consoleErrors.push(m.text()); });
 page.on('pageerror', (e) => consoleErrors.push(String(e)));
 page.on('requestfailed', (r) => {
-  // The WebSocket and downloads may be cut short on purpose; anything else is an error.
-  if (!r.url().includes('/stream')) consoleErrors.push(`request failed: ${r.url()}`);
+  // The WebSocket and downloads may be cut short on purpose, and a reload aborts the page's
+  // own fetches in flight (net::ERR_ABORTED: no answer was lost); anything else is an error.
+  const aborted = r.failure()?.errorText === 'net::ERR_ABORTED';
+  if (!r.url().includes('/stream') && !aborted) {
+    consoleErrors.push(`request failed: ${r.url()} (${r.failure()?.errorText})`);
+  }
 });
 
 const chartLengths = () => page.evaluate(() => window.__shoal.chartDefs().filter((d) => !d.hidden).map((d) => ({
