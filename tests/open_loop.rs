@@ -275,3 +275,41 @@ fn fin_limit_saturates_and_is_reported() {
     assert!((summary.vehicles[0].rudder_saturated_s - 30.0).abs() < 1e-9);
     assert_eq!(summary.vehicles[0].stern_saturated_s, 0.0);
 }
+
+/// A schedule of several entries takes each up at its step, in order, and holds it until the
+/// next: the world's cached switching time gives the commands a lookup at every step would.
+#[test]
+fn schedule_entries_take_over_at_their_steps() {
+    let text = r#"{"name": "switches", "duration_s": 4, "dt_s": 0.01, "record_every_s": 0.5,
+        "vehicles": [{"initial": {"position_m": [0,0,0], "velocity_mps": [1.5,0,0]}}],
+        "control": {"kind": "open_loop", "schedule": [
+            {"from_s": 0, "thrust_n": 3.86},
+            {"from_s": 0.3, "thrust_n": 3.86, "rudder_deg": 10},
+            {"from_s": 1.25, "thrust_n": 5, "stern_deg": -4, "rudder_deg": 10},
+            {"from_s": 1.26, "thrust_n": 5, "stern_deg": -4, "rudder_deg": 10},
+            {"from_s": 2.5, "thrust_n": 2, "rudder_deg": -5}]}}"#;
+    let mut w = World::new(&parse_scenario(text).unwrap(), &Limits::default()).unwrap();
+    let mut checked = 0;
+    loop {
+        let f = w.frame();
+        let c = f.vehicles[0].command;
+        // Independent of the schedule code: the entry by hand from the step number.
+        let k = f.step;
+        let (thrust, stern_deg, rudder_deg) = match k {
+            0..30 => (3.86, 0.0, 0.0),
+            30..250 => (if k < 125 { 3.86 } else { 5.0 }, if k < 125 { 0.0 } else { -4.0 }, 10.0),
+            _ => (2.0, 0.0, -5.0),
+        };
+        assert_eq!(
+            (c.thrust_n, c.stern_rad, c.rudder_rad),
+            (thrust, f64::to_radians(stern_deg), f64::to_radians(rudder_deg)),
+            "step {k}"
+        );
+        checked += 1;
+        if w.is_done() {
+            break;
+        }
+        w.step().unwrap();
+    }
+    assert_eq!(checked, 401);
+}

@@ -10,6 +10,7 @@ pub mod potential;
 
 pub use command_filter::CommandFilter;
 pub use formation::{Formation, Gains, LeaderMotion, Mode, wrap_angle};
+pub(crate) use open_loop::starts_by;
 pub use open_loop::{OpenLoop, OpenLoopEntry};
 pub use potential::Potential;
 

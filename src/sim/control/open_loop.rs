@@ -31,15 +31,29 @@ pub struct OpenLoopEntry {
 impl OpenLoop {
     /// The command in force at time `t_s` (before the fin and thrust limits).
     pub fn command_at(&self, t_s: f64) -> Actuators {
-        // Tolerance: step times are k·dt, which may land a hair below a switching time.
-        let idx = self.schedule.partition_point(|e| e.from_s <= t_s + 1e-9);
+        self.segment_at(t_s).0
+    }
+
+    /// The command in force at time `t_s` and the time [s] from which the next entry takes
+    /// over (`f64::INFINITY` for the last): until then, [`Self::command_at`] does not change.
+    pub fn segment_at(&self, t_s: f64) -> (Actuators, f64) {
+        let idx = self.schedule.partition_point(|e| starts_by(e.from_s, t_s));
         let e = self.schedule[idx.saturating_sub(1)];
-        Actuators {
+        let next_s = self.schedule.get(idx).map_or(f64::INFINITY, |n| n.from_s);
+        let command = Actuators {
             thrust_n: e.thrust_n,
             stern_rad: e.stern_deg.to_radians(),
             rudder_rad: e.rudder_deg.to_radians(),
-        }
+        };
+        (command, next_s)
     }
+}
+
+/// Whether an entry from `from_s` [s] has started by `t_s` [s]. Tolerance: step times are
+/// k·dt, which may land a hair below a switching time.
+#[inline]
+pub(crate) fn starts_by(from_s: f64, t_s: f64) -> bool {
+    from_s <= t_s + 1e-9
 }
 
 #[cfg(test)]

@@ -170,8 +170,7 @@ pub fn step_in_current(
     v_c: &Vector3<f64>,
 ) -> (VehicleState, EulerTrig) {
     let relative = VehicleState { eta: *eta, nu: *nu_r };
-    // Copy 1 of the step's code: the still-water path keeps copy 0 to itself (`Plant::step_copy`).
-    let (mut next, trig) = plant.step_carrying_copy::<1>(&relative, trig, act, dt_s);
+    let (mut next, trig) = plant.step_carrying(&relative, trig, act, dt_s);
     next.eta[0] += dt_s * v_c[0];
     next.eta[1] += dt_s * v_c[1];
     next.eta[2] += dt_s * v_c[2];

@@ -54,6 +54,10 @@ pub struct VehicleModel {
     /// Whether M⁻¹ couples only (u, w, q) among themselves and (v, p, r) among themselves
     /// (true when y_g = 0 and no cross added mass): the product then skips the zero blocks.
     decoupled: bool,
+    /// Whether the CG or the CB lies off the body z axis (m y_g, x_g W − x_b B or
+    /// y_g W − y_b B nonzero). When not (REMUS 100 as pinned), the right-hand side is
+    /// evaluated without those terms, which are exactly zero (see [`off_axis_term`]).
+    off_axis: bool,
 }
 
 /// The parameter combinations of Prestero's Eq. 6.7 (e.g. X_wq − m, M_rp − (I_xx − I_zz)),
@@ -207,6 +211,7 @@ impl VehicleModel {
                 .all(|&j| mass_matrix_inv[(i, j)] == 0.0 && mass_matrix_inv[(j, i)] == 0.0)
         });
         let coeffs = Coeffs::new(&params, m);
+        let off_axis = coeffs.myg != 0.0 || coeffs.gx != 0.0 || coeffs.gy != 0.0;
         Ok(Self {
             params,
             mass_kg: m,
@@ -216,6 +221,7 @@ impl VehicleModel {
             thrust_max_n,
             coeffs,
             decoupled,
+            off_axis,
         })
     }
 
@@ -238,8 +244,24 @@ impl VehicleModel {
     }
 
     /// [`Self::forces_without_fins`] with the attitude's sines and cosines given.
-    #[inline(always)]
+    #[inline]
     pub fn forces_without_fins_trig(
+        &self,
+        state: &VehicleState,
+        trig: &EulerTrig,
+        thrust_n: f64,
+    ) -> Vector6<f64> {
+        if self.off_axis {
+            self.forces_without_fins_in::<true>(state, trig, thrust_n)
+        } else {
+            self.forces_without_fins_in::<false>(state, trig, thrust_n)
+        }
+    }
+
+    /// [`Self::forces_without_fins_trig`] with the terms of off-axis mass and buoyancy kept
+    /// (`OFF_AXIS`) or left out; leave them out only when `self.off_axis` is false.
+    #[inline(always)]
+    fn forces_without_fins_in<const OFF_AXIS: bool>(
         &self,
         state: &VehicleState,
         trig: &EulerTrig,
@@ -256,9 +278,9 @@ impl VehicleModel {
         let x_hs = -c.wb * s_theta;
         let y_hs = c.wb * c_theta * s_phi;
         let z_hs = c.wb * c_theta * c_phi;
-        let k_hs = -c.gy * c_theta * c_phi - c.gz * c_theta * s_phi;
-        let m_hs = -c.gz * s_theta - c.gx * c_theta * c_phi;
-        let n_hs = -c.gx * c_theta * s_phi - c.gy * s_theta;
+        let k_hs = off_axis_term::<OFF_AXIS>(|| -c.gy * c_theta * c_phi) - c.gz * c_theta * s_phi;
+        let m_hs = -c.gz * s_theta + off_axis_term::<OFF_AXIS>(|| -(c.gx * c_theta * c_phi));
+        let n_hs = off_axis_term::<OFF_AXIS>(|| -c.gx * c_theta * s_phi - c.gy * s_theta);
 
         let k_prop = p.prop_torque_per_thrust_m * thrust_n;
 
@@ -271,7 +293,7 @@ impl VehicleModel {
             + c.x_qq_mxg * q * q
             + c.x_vr_m * v * r
             + c.x_rr_mxg * r * r
-            - c.myg * pr * q
+            + off_axis_term::<OFF_AXIS>(|| -(c.myg * pr * q))
             - c.mzg * pr * r
             + thrust_n;
         // Y = Y_HS + Y_v|v| v|v| + Y_r|r| r|r| + m y_g r² + (Y_ur − m) u r + (Y_wp + m) w p
@@ -279,12 +301,12 @@ impl VehicleModel {
         let y = y_hs
             + p.y_vv * v * v.abs()
             + p.y_rr * r * r.abs()
-            + c.myg * r * r
+            + off_axis_term::<OFF_AXIS>(|| c.myg * r * r)
             + c.y_ur_m * u * r
             + c.y_wp_m * w * pr
             + c.y_pq_mxg * pr * q
             + p.y_uv * u * v
-            + c.myg * pr * pr
+            + off_axis_term::<OFF_AXIS>(|| c.myg * pr * pr)
             - c.mzg * q * r;
         // Z = Z_HS + Z_w|w| w|w| + Z_q|q| q|q| + (Z_uq + m) u q + (Z_vp − m) v p
         //     + (Z_rp − m x_g) r p + Z_uw u w + m z_g (p² + q²) − m y_g r q
@@ -296,9 +318,10 @@ impl VehicleModel {
             + c.z_rp_mxg * r * pr
             + p.z_uw * u * w
             + c.mzg * (pr * pr + q * q)
-            - c.myg * r * q;
+            + off_axis_term::<OFF_AXIS>(|| -(c.myg * r * q));
         // K = K_HS + K_p|p| p|p| − (I_zz − I_yy) q r + m y_g (u q − v p) − m z_g (w p − u r) + K_prop
-        let k = k_hs + p.k_pp * pr * pr.abs() - c.k_qr * q * r + c.myg * (u * q - v * pr)
+        let k = k_hs + p.k_pp * pr * pr.abs() - c.k_qr * q * r
+            + off_axis_term::<OFF_AXIS>(|| c.myg * (u * q - v * pr))
             - c.mzg * (w * pr - u * r)
             + k_prop;
         // M = M_HS + M_w|w| w|w| + M_q|q| q|q| + (M_uq − m x_g) u q + (M_vp + m x_g) v p
@@ -319,7 +342,7 @@ impl VehicleModel {
             + c.n_ur_mxg * u * r
             + c.n_wp_mxg * w * pr
             + c.n_pq_i * pr * q
-            - c.myg * (v * r - w * q)
+            + off_axis_term::<OFF_AXIS>(|| -(c.myg * (v * r - w * q)))
             + p.n_uv * u * v;
         Vector6::new(x, y, z, k, mm, n)
     }
@@ -342,13 +365,29 @@ impl VehicleModel {
     /// ν̇ = M⁻¹ [F(ν, η) + B(u) δ].
     #[inline]
     pub fn nu_dot(&self, state: &VehicleState, act: &Actuators) -> Vector6<f64> {
-        self.nu_dot_trig(state, &EulerTrig::of(&state.eta), act)
+        let trig = EulerTrig::of(&state.eta);
+        if self.off_axis {
+            self.nu_dot_trig::<true>(state, &trig, act)
+        } else {
+            self.nu_dot_trig::<false>(state, &trig, act)
+        }
     }
 
     #[inline(always)]
-    fn nu_dot_trig(&self, state: &VehicleState, trig: &EulerTrig, act: &Actuators) -> Vector6<f64> {
-        let f = self.forces_without_fins_trig(state, trig, act.thrust_n)
-            + self.fin_forces(state.nu[0], act.stern_rad, act.rudder_rad);
+    fn nu_dot_trig<const OFF_AXIS: bool>(
+        &self,
+        state: &VehicleState,
+        trig: &EulerTrig,
+        act: &Actuators,
+    ) -> Vector6<f64> {
+        let mut f = self.forces_without_fins_in::<OFF_AXIS>(state, trig, act.thrust_n);
+        // B(u) δ of `fin_forces`, added only where it is nonzero (X and K get no fin force).
+        let p = &self.params;
+        let uu = state.nu[0] * state.nu[0];
+        f[1] += p.y_uudr * uu * act.rudder_rad;
+        f[2] += p.z_uuds * uu * act.stern_rad;
+        f[4] += p.m_uuds * uu * act.stern_rad;
+        f[5] += p.n_uudr * uu * act.rudder_rad;
         self.apply_mass_inverse(&f)
     }
 
@@ -369,20 +408,46 @@ impl VehicleModel {
     /// The time derivative (η̇, ν̇) of the full state under constant actuators.
     #[inline]
     pub fn state_dot(&self, state: &VehicleState, act: &Actuators) -> VehicleState {
-        self.state_dot_trig(state, &EulerTrig::of(&state.eta), act)
+        let trig = EulerTrig::of(&state.eta);
+        if self.off_axis {
+            self.state_dot_trig::<true>(state, &trig, act)
+        } else {
+            self.state_dot_trig::<false>(state, &trig, act)
+        }
     }
 
     /// [`Self::state_dot`] with the attitude's trig given: one set of sines and cosines serves
-    /// the kinematics and the hydrostatics.
+    /// the kinematics and the hydrostatics. `OFF_AXIS` must be [`Self::off_axis`].
     #[inline(always)]
-    pub(crate) fn state_dot_trig(
+    pub(crate) fn state_dot_trig<const OFF_AXIS: bool>(
         &self,
         state: &VehicleState,
         trig: &EulerTrig,
         act: &Actuators,
     ) -> VehicleState {
-        VehicleState { eta: eta_dot_trig(trig, &state.nu), nu: self.nu_dot_trig(state, trig, act) }
+        VehicleState {
+            eta: eta_dot_trig(trig, &state.nu),
+            nu: self.nu_dot_trig::<OFF_AXIS>(state, trig, act),
+        }
     }
+
+    /// Whether the CG or the CB lies off the body z axis: whether the right-hand side needs
+    /// the terms of [`off_axis_term`].
+    #[inline]
+    pub fn off_axis(&self) -> bool {
+        self.off_axis
+    }
+}
+
+/// `term()` for a vehicle whose CG or CB lies off the body z axis (`OFF_AXIS`), else −0.0.
+///
+/// The terms of m y_g, x_g W − x_b B and y_g W − y_b B are exactly zero when both centres lie
+/// on the z axis (REMUS 100 as pinned), and adding −0.0 leaves every float unchanged, so the
+/// compiler drops the addition (+0.0 would turn −0.0 into +0.0 and be kept): the same sums
+/// as the full equations, ~30 fewer flops per evaluation.
+#[inline(always)]
+fn off_axis_term<const OFF_AXIS: bool>(term: impl FnOnce() -> f64) -> f64 {
+    if OFF_AXIS { term() } else { -0.0 }
 }
 
 /// Rotation body → NED, R_zyx(φ, θ, ψ) (Fossen 2011, Eq. 2.18).
@@ -515,7 +580,7 @@ fn eta_dot_trig(trig: &EulerTrig, nu: &Vector6<f64>) -> Vector6<f64> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn remus() -> VehicleModel {
@@ -599,6 +664,79 @@ mod tests {
         // Positive rudder: negative yaw acceleration (turn to port).
         let d = model.nu_dot(&s, &Actuators { thrust_n: 0.0, stern_rad: 0.0, rudder_rad: 0.1 });
         assert!(d[5] < 0.0);
+    }
+
+    /// States that exercise every term: all six velocities and all three angles nonzero.
+    pub(crate) fn busy_states() -> Vec<VehicleState> {
+        (0..8)
+            .map(|k| {
+                let a = k as f64 * 0.37;
+                VehicleState {
+                    eta: Vector6::new(1.0, -2.0, 3.0, 0.4 * a.sin(), -0.3 * a.cos(), 2.0 * a),
+                    nu: Vector6::new(
+                        1.5 - a * 0.2,
+                        0.1 * a.cos(),
+                        -0.05 * a.sin(),
+                        0.3 * a.sin(),
+                        -0.2 * a.cos(),
+                        0.4 - a * 0.1,
+                    ),
+                }
+            })
+            .collect()
+    }
+
+    /// Which vehicles may skip the off-axis terms: the pinned REMUS 100 and any buoyancy
+    /// (W − B enters only through the z-axis terms); not an offset CG or CB.
+    #[test]
+    fn off_axis_follows_the_centres_of_gravity_and_buoyancy() {
+        assert!(!remus().off_axis());
+        let mut p = VehicleParams::remus100();
+        p.buoyancy_n = 305.0;
+        assert!(!VehicleModel::new(p).unwrap().off_axis());
+        for set in [
+            (|p: &mut VehicleParams| p.y_g_m = 0.002) as fn(&mut VehicleParams),
+            |p| p.x_g_m = 0.01,
+            |p| p.x_b_m = -0.01,
+            |p| p.y_b_m = 0.001,
+        ] {
+            let mut p = VehicleParams::remus100();
+            set(&mut p);
+            assert!(VehicleModel::new(p).unwrap().off_axis());
+        }
+    }
+
+    /// Leaving out the off-axis terms changes no bit when they are zero: the specialised
+    /// right-hand side equals the full equations on the pinned model.
+    #[test]
+    fn on_axis_forces_equal_the_full_equations() {
+        let model = remus();
+        let mut buoyant = VehicleParams::remus100();
+        buoyant.buoyancy_n = 305.0;
+        let buoyant = VehicleModel::new(buoyant).unwrap();
+        for m in [&model, &buoyant] {
+            for s in busy_states() {
+                let t = EulerTrig::of(&s.eta);
+                let full = m.forces_without_fins_in::<true>(&s, &t, 3.86);
+                let short = m.forces_without_fins_in::<false>(&s, &t, 3.86);
+                let bits = |v: Vector6<f64>| v.map(f64::to_bits);
+                assert_eq!(bits(full), bits(short), "state {s:?}");
+            }
+        }
+    }
+
+    /// ν̇ adds the fin forces only where they are nonzero: the same bits as the sum of the two
+    /// force vectors of the public functions, through M⁻¹.
+    #[test]
+    fn nu_dot_is_m_inverse_of_the_force_sum() {
+        let model = remus();
+        let act = Actuators { thrust_n: 3.86, stern_rad: 0.07, rudder_rad: -0.12 };
+        for s in busy_states() {
+            let f = model.forces_without_fins(&s, act.thrust_n)
+                + model.fin_forces(s.nu[0], act.stern_rad, act.rudder_rad);
+            let bits = |v: Vector6<f64>| v.map(f64::to_bits);
+            assert_eq!(bits(model.nu_dot(&s, &act)), bits(model.apply_mass_inverse(&f)));
+        }
     }
 
     #[test]

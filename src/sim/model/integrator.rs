@@ -25,7 +25,11 @@ pub fn rk4_step(
 /// formulas of `EulerTrig::shifted`, so it equals a fresh `EulerTrig::of` to a few units in
 /// the last place; a caller that carries it for many steps refreshes it now and then (see
 /// `World::step`) so that those roundings cannot accumulate.
-#[inline]
+///
+/// On an x86-64 CPU with AVX2 the step runs as a copy compiled for it (VEX three-operand
+/// instructions: fewer register moves, ~10 % fewer instructions). Rust never fuses a multiply
+/// and an add, and vectorising never reorders float sums, so both copies give the same bits.
+#[inline(always)]
 pub fn rk4_step_carrying(
     model: &VehicleModel,
     state: &VehicleState,
@@ -33,29 +37,62 @@ pub fn rk4_step_carrying(
     act: &Actuators,
     dt_s: f64,
 ) -> (VehicleState, EulerTrig) {
-    rk4_step_carrying_copy::<0>(model, state, t1, act, dt_s)
+    let step = Step { model, state, t1, act, dt_s };
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, just checked.
+        return unsafe { rk4_step_avx2(step) };
+    }
+    rk4_step_portable(step)
 }
 
-/// [`rk4_step_carrying`], one copy of its machine code per `COPY`. The inliner inlines this
-/// large function into `World::step` only while it has few call sites; the step in a current
-/// calls copy 1, which leaves copy 0's call sites as they were (with one more, the still-water
-/// step kept a call and took 0.5 % more instructions, by cachegrind). Same code, same results.
-#[inline]
-pub(crate) fn rk4_step_carrying_copy<const COPY: u8>(
-    model: &VehicleModel,
-    state: &VehicleState,
-    t1: &EulerTrig,
-    act: &Actuators,
+/// The arguments of [`rk4_step_carrying`], for the copies of its code.
+#[derive(Clone, Copy)]
+struct Step<'a> {
+    model: &'a VehicleModel,
+    state: &'a VehicleState,
+    /// Trig of `state`'s attitude.
+    t1: &'a EulerTrig,
+    act: &'a Actuators,
     dt_s: f64,
-) -> (VehicleState, EulerTrig) {
+}
+
+/// [`rk4_step_carrying`] for any CPU of the target (out of line: the caller stays small).
+#[inline(never)]
+fn rk4_step_portable(step: Step) -> (VehicleState, EulerTrig) {
+    rk4_step_dispatch(step)
+}
+
+/// [`rk4_step_carrying`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline(never)]
+fn rk4_step_avx2(step: Step) -> (VehicleState, EulerTrig) {
+    rk4_step_dispatch(step)
+}
+
+/// One branch per step picks the right-hand side, rather than one per evaluation.
+#[inline(always)]
+fn rk4_step_dispatch(step: Step) -> (VehicleState, EulerTrig) {
+    if step.model.off_axis() { rk4_step_in::<true>(step) } else { rk4_step_in::<false>(step) }
+}
+
+/// [`rk4_step_carrying`] with the right-hand side's off-axis terms kept (`OFF_AXIS`) or
+/// left out (`VehicleModel::state_dot_trig`).
+#[inline(always)]
+fn rk4_step_in<const OFF_AXIS: bool>(step: Step) -> (VehicleState, EulerTrig) {
+    let Step { model, state, t1, act, dt_s } = step;
     let h = dt_s;
-    let k1 = model.state_dot_trig(state, t1, act);
+    let k1 = model.state_dot_trig::<OFF_AXIS>(state, t1, act);
     let s2 = axpy(state, 0.5 * h, &k1);
-    let k2 = model.state_dot_trig(&s2, &t1.shifted(&s2.eta, angle_step(0.5 * h, &k1)), act);
+    let t2 = t1.shifted(&s2.eta, angle_step(0.5 * h, &k1));
+    let k2 = model.state_dot_trig::<OFF_AXIS>(&s2, &t2, act);
     let s3 = axpy(state, 0.5 * h, &k2);
-    let k3 = model.state_dot_trig(&s3, &t1.shifted(&s3.eta, angle_step(0.5 * h, &k2)), act);
+    let t3 = t1.shifted(&s3.eta, angle_step(0.5 * h, &k2));
+    let k3 = model.state_dot_trig::<OFF_AXIS>(&s3, &t3, act);
     let s4 = axpy(state, h, &k3);
-    let k4 = model.state_dot_trig(&s4, &t1.shifted(&s4.eta, angle_step(h, &k3)), act);
+    let t4 = t1.shifted(&s4.eta, angle_step(h, &k3));
+    let k4 = model.state_dot_trig::<OFF_AXIS>(&s4, &t4, act);
     let out = combine(state, h, &k1, &k2, &k3, &k4);
     let d = [out.eta[3] - state.eta[3], out.eta[4] - state.eta[4], out.eta[5] - state.eta[5]];
     let t_out = t1.shifted(&out.eta, d);
@@ -111,7 +148,7 @@ fn flush(x: f64) -> f64 {
     if x.abs() < FLUSH_TO_ZERO_BELOW { 0.0 } else { x }
 }
 
-#[inline]
+#[inline(always)]
 fn axpy(x: &VehicleState, a: f64, d: &VehicleState) -> VehicleState {
     VehicleState { eta: x.eta + d.eta * a, nu: x.nu + d.nu * a }
 }
@@ -159,6 +196,41 @@ mod tests {
         }
         assert!(state_gap < 1e-13, "carried and fresh trig runs differ by {state_gap:e}");
         assert!(worst < 1e-14, "carried trig off by {worst:e} after 64 steps");
+    }
+
+    /// The AVX2 copy of the step and the portable one give the same bits, for a vehicle with
+    /// and without the off-axis terms, over many steps.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_and_portable_steps_agree_bit_for_bit() {
+        use crate::sim::model::VehicleParams;
+        use crate::sim::model::dynamics::tests::busy_states;
+        if !std::is_x86_feature_detected!("avx2") {
+            eprintln!("this CPU has no AVX2: only the portable step exists here");
+            return;
+        }
+        let mut off = VehicleParams::remus100();
+        (off.y_g_m, off.x_b_m, off.buoyancy_n) = (0.002, -0.01, 305.0);
+        let models = [VehicleParams::remus100(), off].map(|p| VehicleModel::new(p).unwrap());
+        assert!(!models[0].off_axis() && models[1].off_axis());
+        let act = Actuators { thrust_n: 9.0, stern_rad: 0.1, rudder_rad: -0.17 };
+        let bits = |s: &VehicleState| -> Vec<u64> {
+            s.eta.iter().chain(&s.nu).map(|x| x.to_bits()).collect()
+        };
+        for model in &models {
+            for start in busy_states() {
+                let (mut a, mut b) = (start, start);
+                let (mut ta, mut tb) = (EulerTrig::of(&a.eta), EulerTrig::of(&b.eta));
+                for _ in 0..200 {
+                    let step = |state, t1| Step { model, state, t1, act: &act, dt_s: 0.01 };
+                    (a, ta) = rk4_step_portable(step(&a, &ta));
+                    // SAFETY: AVX2 is present, checked above.
+                    (b, tb) = unsafe { rk4_step_avx2(step(&b, &tb)) };
+                }
+                assert_eq!(bits(&a), bits(&b));
+                assert_eq!(ta.max_difference(&tb), 0.0);
+            }
+        }
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //!   ṙ through constant gains (b_q, b_r evaluated at 3 m/s). Theorem 1 holds exactly on it.
 
 use super::dynamics::{Actuators, EulerTrig, VehicleModel, VehicleState, eta_dot};
-use super::integrator::{rk4_step, rk4_step_carrying_copy, rk4_step_with};
+use super::integrator::{rk4_step, rk4_step_carrying, rk4_step_with};
 use nalgebra::Vector6;
 use serde::{Deserialize, Serialize};
 
@@ -134,7 +134,7 @@ impl Plant {
 
     /// [`Self::step`] given the trig of `state`'s attitude; returns the new state's trig too
     /// (see `integrator::rk4_step_carrying`).
-    #[inline]
+    #[inline(always)]
     pub fn step_carrying(
         &self,
         state: &VehicleState,
@@ -142,26 +142,9 @@ impl Plant {
         act: &Actuators,
         dt_s: f64,
     ) -> (VehicleState, EulerTrig) {
-        self.step_carrying_copy::<0>(state, trig, act, dt_s)
-    }
-
-    /// [`Self::step_carrying`] as copy `COPY` of the code (`integrator::rk4_step_carrying_copy`):
-    /// a second caller on a hot path (the step in a current) takes copy 1, so that the
-    /// still-water step stays the only caller of copy 0 and the inliner keeps it inline.
-    #[inline]
-    pub(crate) fn step_carrying_copy<const COPY: u8>(
-        &self,
-        state: &VehicleState,
-        trig: &EulerTrig,
-        act: &Actuators,
-        dt_s: f64,
-    ) -> (VehicleState, EulerTrig) {
         match self.kind {
-            PlantKind::SixDof => {
-                rk4_step_carrying_copy::<COPY>(&self.model, state, trig, act, dt_s)
-            }
+            PlantKind::SixDof => rk4_step_carrying(&self.model, state, trig, act, dt_s),
             PlantKind::DesignModel => {
-                // Not `self.step`: its six-DOF arm would be another call site of RK4 copy 0.
                 let next = rk4_step_with(state, dt_s, |s| self.state_dot(s, act));
                 (next, EulerTrig::of(&next.eta))
             }

@@ -14,7 +14,7 @@ pub use obstacles::{Closest, Cuboid, Cylinder, Obstacle, Sonar, Sphere};
 pub use structure::{MotionSegment, Structure, VirtualStructure, spherical};
 pub use summary::{FinalState, FormationSummary, Summary, VehicleSummary};
 
-use crate::sim::control::{Control, OpenLoop};
+use crate::sim::control::{Control, OpenLoop, starts_by};
 use crate::sim::disturbance::current::{ground_velocity, step_in_current};
 use crate::sim::disturbance::dispersion::disperse;
 use crate::sim::disturbance::link::AcousticLink;
@@ -223,6 +223,9 @@ pub struct World {
     trig: Vec<EulerTrig>,
     /// The open-loop command last applied (before the limits).
     open_loop_wanted: Option<Actuators>,
+    /// When the open-loop schedule's next entry starts [s]: until then the command holds, and
+    /// a step's update is this one comparison.
+    open_loop_next_switch_s: f64,
     /// The ocean current and the vehicles' water-relative velocities; `None` (still water)
     /// keeps the plain step.
     water: Option<Box<Water>>,
@@ -333,6 +336,7 @@ impl World {
             stats: vec![VehicleStats::default(); n],
             trig: Vec::new(),
             open_loop_wanted: None,
+            open_loop_next_switch_s: f64::NEG_INFINITY,
             water: None,
         };
         world.refresh_trig();
@@ -567,10 +571,13 @@ impl World {
     fn update_commands(&mut self) {
         let t_s = self.frame.t_s;
         let step = self.frame.step;
-        let record = self.is_record_step();
         match &mut self.controller {
             Controller::OpenLoop(ol) => {
-                let wanted = ol.command_at(t_s);
+                if !starts_by(self.open_loop_next_switch_s, t_s) {
+                    return;
+                }
+                let wanted;
+                (wanted, self.open_loop_next_switch_s) = ol.segment_at(t_s);
                 // The limits are a pure function of the wanted command, the same for every
                 // step of a schedule segment: nothing changes until the schedule does.
                 if self.open_loop_wanted == Some(wanted) {
@@ -584,6 +591,8 @@ impl World {
                 }
             }
             Controller::Formation(run) => {
+                // `is_record_step`, by fields: `self.controller` is borrowed.
+                let record = step.is_multiple_of(self.record_every_steps) || step >= self.n_steps;
                 let metrics = self.metrics.as_mut().expect("formation runs keep metrics");
                 let water_m =
                     self.water.as_ref().map_or(Vector3::zeros(), |w| w.current.displacement_m());
