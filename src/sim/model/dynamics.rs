@@ -417,7 +417,8 @@ impl VehicleModel {
     }
 
     /// [`Self::state_dot`] with the attitude's trig given: one set of sines and cosines serves
-    /// the kinematics and the hydrostatics. `OFF_AXIS` must be [`Self::off_axis`].
+    /// the kinematics and the hydrostatics. `OFF_AXIS` may be false only when
+    /// [`Self::off_axis`] is.
     #[inline(always)]
     pub(crate) fn state_dot_trig<const OFF_AXIS: bool>(
         &self,
@@ -432,7 +433,7 @@ impl VehicleModel {
     }
 
     /// Whether the CG or the CB lies off the body z axis: whether the right-hand side needs
-    /// the terms of [`off_axis_term`].
+    /// the terms of m y_g, x_g W − x_b B and y_g W − y_b B (else exactly zero and left out).
     #[inline]
     pub fn off_axis(&self) -> bool {
         self.off_axis

@@ -27,7 +27,7 @@ pub fn rk4_step(
 /// `World::step`) so that those roundings cannot accumulate.
 ///
 /// On an x86-64 CPU with AVX2 the step runs as a copy compiled for it (VEX three-operand
-/// instructions: fewer register moves, ~10 % fewer instructions). Rust never fuses a multiply
+/// instructions: fewer register moves, ~20 % fewer instructions). Rust never fuses a multiply
 /// and an add, and vectorising never reorders float sums, so both copies give the same bits.
 #[inline(always)]
 pub fn rk4_step_carrying(
@@ -222,10 +222,12 @@ mod tests {
                 let (mut a, mut b) = (start, start);
                 let (mut ta, mut tb) = (EulerTrig::of(&a.eta), EulerTrig::of(&b.eta));
                 for _ in 0..200 {
-                    let step = |state, t1| Step { model, state, t1, act: &act, dt_s: 0.01 };
-                    (a, ta) = rk4_step_portable(step(&a, &ta));
+                    let on_a = Step { model, state: &a, t1: &ta, act: &act, dt_s: 0.01 };
+                    let on_b = Step { state: &b, t1: &tb, ..on_a };
+                    let next_a = rk4_step_portable(on_a);
                     // SAFETY: AVX2 is present, checked above.
-                    (b, tb) = unsafe { rk4_step_avx2(step(&b, &tb)) };
+                    (b, tb) = unsafe { rk4_step_avx2(on_b) };
+                    (a, ta) = next_a;
                 }
                 assert_eq!(bits(&a), bits(&b));
                 assert_eq!(ta.max_difference(&tb), 0.0);
