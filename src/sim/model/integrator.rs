@@ -206,8 +206,7 @@ mod tests {
         use crate::sim::model::VehicleParams;
         use crate::sim::model::dynamics::tests::busy_states;
         if !std::is_x86_feature_detected!("avx2") {
-            eprintln!("this CPU has no AVX2: only the portable step exists here");
-            return;
+            return; // No AVX2 copy can run on this CPU: nothing to compare.
         }
         let mut off = VehicleParams::remus100();
         (off.y_g_m, off.x_b_m, off.buoyancy_n) = (0.002, -0.01, 305.0);
