@@ -651,9 +651,11 @@ try {
 
   await check('a longer sweep\'s rows arrive while it runs (results?since=); Cancel ends it cancelled; Delete removes it', async () => {
     await page.click('#tab-sweeps');
+    // 800 runs of the 300 s scenario: tens of seconds of work on 2 workers even on a fast
+    // machine, so the sweep is still running when it is cancelled (80 ended within ~2 s).
     const long = { name: 'browser-long', base: 'paper-fig1',
       vary: [{ path: 'duration_s', values: [300] }, { path: 'control.gains.k_R', values: [0.5, 1, 1.5, 2, 2.5, 3, 3.5, 4] }],
-      samples: 10, seed: 3 };
+      samples: 100, seed: 3 };
     await page.fill('#sweep-doc', JSON.stringify(long, null, 2));
     await page.click('#sweep-submit');
     await page.waitForFunction(() => window.__shoal.sweeps.state.info?.name === 'browser-long', null, { timeout: 10000 });
