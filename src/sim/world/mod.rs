@@ -571,6 +571,8 @@ impl World {
     fn update_commands(&mut self) {
         let t_s = self.frame.t_s;
         let step = self.frame.step;
+        // Only the formation metrics use it: open loop skips the modulo.
+        let record = matches!(self.controller, Controller::Formation(_)) && self.is_record_step();
         match &mut self.controller {
             Controller::OpenLoop(ol) => {
                 if !starts_by(self.open_loop_next_switch_s, t_s) {
@@ -591,8 +593,6 @@ impl World {
                 }
             }
             Controller::Formation(run) => {
-                // `is_record_step`, by fields: `self.controller` is borrowed.
-                let record = step.is_multiple_of(self.record_every_steps) || step >= self.n_steps;
                 let metrics = self.metrics.as_mut().expect("formation runs keep metrics");
                 let water_m =
                     self.water.as_ref().map_or(Vector3::zeros(), |w| w.current.displacement_m());
