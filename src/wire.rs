@@ -4,6 +4,7 @@
 //! results (summary, events, sweep rows and statistics) have their own types here
 //! (`wire/results.rs`), mapped from the core's: nothing the core derives reaches a client.
 
+pub mod control;
 mod results;
 
 pub use results::{

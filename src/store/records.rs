@@ -291,6 +291,8 @@ enum EventKindRecord {
     ClampStart,
     ClampEnd,
     Trapped,
+    CommandHeld,
+    ControllerLog { log: String },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -304,19 +306,23 @@ enum ActuatorRecord {
 impl From<&Event> for EventRecord {
     fn from(e: &Event) -> Self {
         use EventKind as K;
-        let kind = match e.kind {
+        let kind = match &e.kind {
             K::SaturationStart { actuator } => {
-                EventKindRecord::SaturationStart { actuator: actuator.into() }
+                EventKindRecord::SaturationStart { actuator: (*actuator).into() }
             }
             K::SaturationEnd { actuator } => {
-                EventKindRecord::SaturationEnd { actuator: actuator.into() }
+                EventKindRecord::SaturationEnd { actuator: (*actuator).into() }
             }
-            K::ObstacleDetected { obstacle } => EventKindRecord::ObstacleDetected { obstacle },
+            K::ObstacleDetected { obstacle } => {
+                EventKindRecord::ObstacleDetected { obstacle: *obstacle }
+            }
             K::CollisionStart => EventKindRecord::CollisionStart,
             K::CollisionEnd => EventKindRecord::CollisionEnd,
             K::ClampStart => EventKindRecord::ClampStart,
             K::ClampEnd => EventKindRecord::ClampEnd,
             K::Trapped => EventKindRecord::Trapped,
+            K::CommandHeld => EventKindRecord::CommandHeld,
+            K::ControllerLog { log } => EventKindRecord::ControllerLog { log: log.clone() },
         };
         Self { step: e.step, t_s: e.t_s, vehicle: e.vehicle, kind }
     }
@@ -336,6 +342,8 @@ impl From<EventRecord> for Event {
             R::ClampStart => EventKind::ClampStart,
             R::ClampEnd => EventKind::ClampEnd,
             R::Trapped => EventKind::Trapped,
+            R::CommandHeld => EventKind::CommandHeld,
+            R::ControllerLog { log } => EventKind::ControllerLog { log },
         };
         Self { step: r.step, t_s: r.t_s, vehicle: r.vehicle, kind }
     }

@@ -228,6 +228,13 @@ pub enum EventKind {
     ClampEnd,
     /// Assumption 3: the vehicle is declared trapped.
     Trapped,
+    /// No external command came in time (`on_timeout: hold`): the last one stays in force.
+    CommandHeld,
+    /// The external controller's `log` object sent with a command (filed under vehicle 0).
+    ControllerLog {
+        /// The object as the controller sent it.
+        log: serde_json::Value,
+    },
 }
 
 /// One of a vehicle's three actuators.
@@ -251,15 +258,19 @@ impl From<&world::Event> for Event {
 impl From<&world::EventKind> for EventKind {
     fn from(k: &world::EventKind) -> Self {
         use world::EventKind as K;
-        match *k {
-            K::SaturationStart { actuator } => Self::SaturationStart { actuator: actuator.into() },
-            K::SaturationEnd { actuator } => Self::SaturationEnd { actuator: actuator.into() },
-            K::ObstacleDetected { obstacle } => Self::ObstacleDetected { obstacle },
+        match k {
+            K::SaturationStart { actuator } => Self::SaturationStart { actuator: (*actuator).into() },
+            K::SaturationEnd { actuator } => Self::SaturationEnd { actuator: (*actuator).into() },
+            K::ObstacleDetected { obstacle } => Self::ObstacleDetected { obstacle: *obstacle },
             K::CollisionStart => Self::CollisionStart,
             K::CollisionEnd => Self::CollisionEnd,
             K::ClampStart => Self::ClampStart,
             K::ClampEnd => Self::ClampEnd,
             K::Trapped => Self::Trapped,
+            K::CommandHeld => Self::CommandHeld,
+            K::ControllerLog { log } => {
+                Self::ControllerLog { log: serde_json::from_str(log).unwrap_or_default() }
+            }
         }
     }
 }

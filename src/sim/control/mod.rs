@@ -3,12 +3,18 @@
 //! `control.kind` selects one: `open_loop` (a schedule) or `formation` (the paper's
 //! controller). Parsing keeps the JSON path of errors inside the chosen kind.
 
+pub mod autopilot;
 mod command_filter;
+pub mod external;
 pub mod formation;
 mod open_loop;
 pub mod potential;
 
+pub use autopilot::{Autopilot, AutopilotGains, Lateral, Setpoint, Vertical};
 pub use command_filter::CommandFilter;
+pub use external::{
+    AutopilotSchedule, CommandError, External, Level, OnTimeout, SetpointEntry, VehicleCommand,
+};
 pub use formation::{Formation, Gains, LeaderMotion, Mode, wrap_angle};
 pub(crate) use open_loop::starts_by;
 pub use open_loop::{OpenLoop, OpenLoopEntry};
@@ -24,10 +30,14 @@ pub enum Control {
     OpenLoop(OpenLoop),
     /// `"kind": "formation"`: the paper's controller.
     Formation(Box<Formation>),
+    /// `"kind": "external"`: commands from a controller outside the process.
+    External(Box<External>),
+    /// `"kind": "autopilot"`: a schedule of set-points flown by the autopilot.
+    Autopilot(Box<AutopilotSchedule>),
 }
 
 /// Names `control.kind` accepts.
-pub const CONTROL_KINDS: &[&str] = &["open_loop", "formation"];
+pub const CONTROL_KINDS: &[&str] = &["open_loop", "formation", "external", "autopilot"];
 
 /// Marks an error raised inside a `control` variant, so that the scenario parser can join
 /// the inner JSON path to the outer one: `\u{1}inner.path\u{1}message`.
@@ -87,6 +97,8 @@ impl<'de> Deserialize<'de> for Control {
         match kind.as_str() {
             "open_loop" => variant(rest).map(Control::OpenLoop),
             "formation" => variant(rest).map(|f| Control::Formation(Box::new(f))),
+            "external" => variant(rest).map(|e| Control::External(Box::new(e))),
+            "autopilot" => variant(rest).map(|a| Control::Autopilot(Box::new(a))),
             other => Err(nested(
                 "kind",
                 format!("unknown kind `{other}`, expected one of {}", CONTROL_KINDS.join(", ")),
@@ -100,6 +112,8 @@ impl Serialize for Control {
         let (kind, body) = match self {
             Control::OpenLoop(ol) => ("open_loop", serde_json::to_value(ol)),
             Control::Formation(f) => ("formation", serde_json::to_value(f)),
+            Control::External(e) => ("external", serde_json::to_value(e)),
+            Control::Autopilot(a) => ("autopilot", serde_json::to_value(a)),
         };
         let mut body = match body {
             Ok(serde_json::Value::Object(m)) => m,

@@ -38,6 +38,10 @@ pub struct Navigation {
     pub position_m: Vector3<f64>,
     /// The virtual leader's position as last received, P_d(t_s) [m], NED.
     pub leader_m: Vector3<f64>,
+    /// Its velocity Ṗ_d(t_s) [m/s], NED.
+    pub leader_velocity_mps: Vector3<f64>,
+    /// Its flight-path angles (θ_ld, ψ_ld)(t_s) [rad].
+    pub leader_angles_rad: (f64, f64),
     /// When the sample in use was taken, t_s [s].
     pub sample_taken_s: f64,
     /// The fix p̃ of that sample [m], NED.
@@ -110,6 +114,8 @@ impl AcousticLink {
         let nav = Navigation {
             position_m: Vector3::zeros(),
             leader_m: Vector3::zeros(),
+            leader_velocity_mps: Vector3::zeros(),
+            leader_angles_rad: (0.0, 0.0),
             sample_taken_s: 0.0,
             fix_m: Vector3::zeros(),
             fix_true_m: Vector3::zeros(),
@@ -184,6 +190,8 @@ impl AcousticLink {
         self.nav[i] = Navigation {
             position_m,
             leader_m: held.leader.position,
+            leader_velocity_mps: held.leader.velocity,
+            leader_angles_rad: (held.leader.theta, held.leader.psi),
             sample_taken_s: held.t_s,
             fix_m: held.fix_m,
             fix_true_m: held.true_m,

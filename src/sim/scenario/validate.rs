@@ -1,5 +1,6 @@
 //! Range checks that make a run meaningful and safe; every problem is reported with its path.
 
+use crate::sim::control::{AutopilotGains, AutopilotSchedule, External};
 use super::{Disturbances, FieldError, Scenario, ScenarioError};
 use crate::sim::control::formation::{Derivatives, GainSchedule};
 use crate::sim::control::{Control, Formation, OpenLoop, push_key};
@@ -147,6 +148,18 @@ impl Scenario {
                     Some(s) => check_structure(&mut c, s, self.vehicles.len()),
                 }
             }
+            Control::External(e) => {
+                check_external(&mut c, e, self.dt_s, dt_ok);
+                if let Some(s) = &self.structure {
+                    check_structure(&mut c, s, self.vehicles.len());
+                }
+            }
+            Control::Autopilot(a) => {
+                check_autopilot_schedule(&mut c, a, self.vehicles.len());
+                if let Some(s) = &self.structure {
+                    check_structure(&mut c, s, self.vehicles.len());
+                }
+            }
         }
         check_obstacles(&mut c, &self.obstacles);
         if let Some(sonar) = &self.sonar {
@@ -247,6 +260,14 @@ fn check_disturbances(c: &mut Checker, d: &Disturbances, s: &Scenario, dt_ok: bo
                 if present {
                     c.err(path, "only formation control uses position fixes and the acoustic link");
                 }
+            }
+        }
+        // Outside control: the navigation perturbations act on the observations (and on the
+        // formation observer), which need a structure to carry the leader.
+        Control::External(_) | Control::Autopilot(_) => {
+            if s.structure.is_none() && d.acoustic_link.is_some() {
+                c.err("disturbances.acoustic_link", "the acoustic link carries the virtual \
+                       leaders: it needs a structure");
             }
         }
         Control::Formation(f) => {
@@ -368,6 +389,70 @@ fn check_open_loop(c: &mut Checker, ol: &OpenLoop) {
             if c.finite(&format!("{p}.{name}"), x) && x.abs() > 90.0 {
                 c.err(format!("{p}.{name}"), format!("must be within ±90 deg, got {x}"));
             }
+        }
+    }
+}
+
+/// Longest wait for an external command [s].
+pub const MAX_CONTROL_TIMEOUT_S: f64 = 3600.0;
+
+fn check_gains(c: &mut Checker, gains: &AutopilotGains) {
+    for (field, message) in gains.problems() {
+        c.err(format!("control.autopilot.{field}"), message);
+    }
+}
+
+fn check_external(c: &mut Checker, e: &External, dt_s: f64, dt_ok: bool) {
+    if let Some(p) = e.period_s
+        && c.positive("control.period_s", p)
+        && dt_ok
+    {
+        let ratio = p / dt_s;
+        if ratio < 1.0 - 1e-9 || (ratio - ratio.round()).abs() > 1e-6 * ratio.max(1.0) {
+            c.err(
+                "control.period_s",
+                format!("must be a whole multiple of dt_s ({dt_s} s), got {p}"),
+            );
+        }
+    }
+    if !(e.timeout_s.is_finite() && e.timeout_s > 0.0 && e.timeout_s <= MAX_CONTROL_TIMEOUT_S) {
+        c.err(
+            "control.timeout_s",
+            format!("must be in (0, {MAX_CONTROL_TIMEOUT_S}] s, got {}", e.timeout_s),
+        );
+    }
+    check_gains(c, &e.autopilot);
+}
+
+fn check_autopilot_schedule(c: &mut Checker, a: &AutopilotSchedule, n_vehicles: usize) {
+    check_gains(c, &a.autopilot);
+    if a.schedule.is_empty() {
+        c.err("control.schedule", "must have at least one entry");
+        return;
+    }
+    for (k, e) in a.schedule.iter().enumerate() {
+        let p = format!("control.schedule[{k}]");
+        if c.finite(&format!("{p}.from_s"), e.from_s) {
+            if e.from_s < 0.0 {
+                c.err(format!("{p}.from_s"), "must be ≥ 0");
+            }
+            if k > 0 && e.from_s < a.schedule[k - 1].from_s {
+                c.err(format!("{p}.from_s"), "schedule must be sorted by non-decreasing from_s");
+            }
+        }
+        if let Some(v) = e.vehicle
+            && v >= n_vehicles
+        {
+            c.err(format!("{p}.vehicle"), format!("no vehicle {v}: there are {n_vehicles}"));
+        }
+        if let Err((field, message)) = e.setpoint() {
+            c.err(format!("{p}.{field}"), message);
+        }
+    }
+    for i in 0..n_vehicles {
+        let first = a.schedule.iter().find(|e| e.vehicle.is_none_or(|v| v == i));
+        if first.is_none_or(|e| e.from_s != 0.0) {
+            c.err("control.schedule", format!("vehicle {i} has no entry from 0 s"));
         }
     }
 }

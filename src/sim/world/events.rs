@@ -41,6 +41,14 @@ pub enum EventKind {
     ClampEnd,
     /// Assumption 3: the vehicle is declared trapped; u^D = 0 from now on.
     Trapped,
+    /// No external command came in time (`on_timeout: hold`): the last one stays in force.
+    CommandHeld,
+    /// The external controller's own `log` object with its command (compact JSON), filed
+    /// under vehicle 0.
+    ControllerLog {
+        /// The object, as compact JSON text.
+        log: String,
+    },
 }
 
 /// An event at step `step` (time `t_s`) of vehicle `vehicle`.

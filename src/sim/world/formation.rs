@@ -4,6 +4,7 @@
 
 use super::FormationFrame;
 use super::events::{Event, EventKind};
+use super::external::LeaderObservation;
 use super::obstacles::{Obstacle, Sonar};
 use super::structure::VirtualStructure;
 use crate::sim::control::CommandFilter;
@@ -99,6 +100,43 @@ impl FormationRun {
     /// Vehicle `i`'s navigation at its last update; `None` when it knows the truth.
     pub(super) fn navigation(&self, i: usize) -> Option<Navigation> {
         self.link.as_ref().map(|l| l.navigation(i))
+    }
+
+    /// The obstacles.
+    pub(super) fn obstacles(&self) -> &[Obstacle] {
+        &self.obstacles
+    }
+
+    /// What vehicle `i`, truly at `truth_m`, knows at `t_s` after its last update: its position
+    /// (p̂ with a link) and its leader (as last received, with its age).
+    pub(super) fn seen(
+        &self,
+        i: usize,
+        t_s: f64,
+        truth_m: &Vector3<f64>,
+    ) -> (Vector3<f64>, LeaderObservation) {
+        match self.navigation(i) {
+            Some(nav) => {
+                let (theta, psi) = nav.leader_angles_rad;
+                let leader = LeaderObservation {
+                    position_m: nav.leader_m.into(),
+                    velocity_mps: nav.leader_velocity_mps.into(),
+                    attitude_rad: [0.0, theta, psi],
+                    age_s: t_s - nav.sample_taken_s,
+                };
+                (nav.position_m, leader)
+            }
+            None => {
+                let l = self.structure.leader(i, t_s);
+                let leader = LeaderObservation {
+                    position_m: l.position.into(),
+                    velocity_mps: l.velocity.into(),
+                    attitude_rad: [0.0, l.theta, l.psi],
+                    age_s: 0.0,
+                };
+                (*truth_m, leader)
+            }
+        }
     }
 
     /// The theorem's λ (Eq. 30) for the gains in force at t = 0 for vehicle 0's leader.

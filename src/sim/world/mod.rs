@@ -2,6 +2,7 @@
 //! (CLI, service, sweep) uses, and everything they show comes out of it.
 
 mod events;
+mod external;
 mod formation;
 mod metrics;
 mod obstacles;
@@ -9,18 +10,22 @@ mod structure;
 mod summary;
 
 pub use events::{Actuator, Event, EventKind};
+pub use external::{CommandRecord, Detection, LeaderObservation, Observation, VehicleObservation};
 pub use metrics::{CONVERGED_ANGLE_RAD, CONVERGED_RANGE_M, RateFit, fit_decay_rate};
 pub use obstacles::{Closest, Cuboid, Cylinder, Obstacle, Sonar, Sphere};
 pub use structure::{MotionSegment, Structure, VirtualStructure, spherical};
 pub use summary::{FinalState, FormationSummary, Summary, VehicleSummary};
 
-use crate::sim::control::{Control, OpenLoop, starts_by};
+use crate::sim::control::autopilot::Setpoint;
+use crate::sim::control::external::{CommandError, External, VehicleCommand};
+use crate::sim::control::{Control, Formation, OpenLoop, starts_by};
 use crate::sim::disturbance::current::{ground_velocity, step_in_current};
 use crate::sim::disturbance::dispersion::disperse;
 use crate::sim::disturbance::link::AcousticLink;
 use crate::sim::disturbance::{Current, Navigation};
 use crate::sim::model::{Actuators, EulerTrig, Plant, VehicleModel, VehicleParams, VehicleState};
 use crate::sim::scenario::{Limits, Scenario, ScenarioError};
+use external::{Outside, Source};
 use formation::FormationRun;
 use metrics::FormationMetrics;
 use nalgebra::{Vector3, Vector6};
@@ -181,12 +186,23 @@ pub enum SimError {
     /// `step` was called after the last step.
     #[error("the run has already reached its duration")]
     Finished,
+    /// `step` was called while the external controller's command for this step is due.
+    #[error("waiting for the external controller's command for step {step}")]
+    AwaitingCommand {
+        /// The step the command is for.
+        step: u64,
+    },
+    /// The external controller did not answer in time (`on_timeout: fail`), or went away.
+    #[error("external controller: {0}")]
+    Controller(String),
 }
 
 #[derive(Debug, Clone)]
 enum Controller {
     OpenLoop(OpenLoop),
     Formation(Box<FormationRun>),
+    /// An external controller or the autopilot's schedule.
+    Outside(Box<Outside>),
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -316,6 +332,15 @@ impl World {
                 let metrics = FormationMetrics::new(n, run.n_obstacles(), run.lambda(), structure);
                 (Controller::Formation(Box::new(run)), Some(metrics))
             }
+            Control::External(e) => {
+                let source = Source::External {
+                    spec: (**e).clone(),
+                    period_steps: e.period_steps(scenario.dt_s),
+                    awaiting: false,
+                };
+                outside(scenario, source, n)
+            }
+            Control::Autopilot(a) => outside(scenario, Source::Schedule((**a).clone()), n),
         };
         let d = &scenario.divergence;
         let mut world = Self {
@@ -403,9 +428,15 @@ impl World {
     }
 
     /// Advances every vehicle by one `dt` with the held commands, then computes the next ones.
+    /// Under external control, at a control step the next command is then due: the frame's
+    /// command is the one in force until [`Self::supply_command`] (or [`Self::hold_command`])
+    /// takes the new one, and `step` refuses to go on before.
     pub fn step(&mut self) -> Result<&Frame, SimError> {
         if self.is_done() {
             return Err(SimError::Finished);
+        }
+        if self.awaiting_command() {
+            return Err(SimError::AwaitingCommand { step: self.frame.step });
         }
         self.events.clear();
         let dt = self.dt_s;
@@ -496,7 +527,137 @@ impl World {
     pub fn navigation(&self, vehicle: usize) -> Option<Navigation> {
         match &self.controller {
             Controller::Formation(run) => run.navigation(vehicle),
+            Controller::Outside(out) => out.observer.as_ref().and_then(|r| r.navigation(vehicle)),
             Controller::OpenLoop(_) => None,
+        }
+    }
+
+    /// Whether an external controller's command is due for the current step.
+    pub fn awaiting_command(&self) -> bool {
+        matches!(&self.controller, Controller::Outside(out) if out.awaiting())
+    }
+
+    /// The external control spec, under external control.
+    pub fn external(&self) -> Option<&External> {
+        match &self.controller {
+            Controller::Outside(out) => out.external(),
+            _ => None,
+        }
+    }
+
+    /// Steps per control period under external control (1 otherwise).
+    pub fn control_period_steps(&self) -> u64 {
+        match &self.controller {
+            Controller::Outside(out) => out.period_steps(),
+            _ => 1,
+        }
+    }
+
+    /// What the controller sees now (every vehicle's navigation, leader and detections).
+    pub fn observation(&self) -> Observation {
+        let (t_s, step) = (self.frame.t_s, self.frame.step);
+        let vehicles = match &self.controller {
+            Controller::Outside(out) => self
+                .frame
+                .vehicles
+                .iter()
+                .enumerate()
+                .map(|(i, vf)| {
+                    out.observe(i, &vf.state, t_s, vf.formation.as_ref().map(|f| f.detected_mask))
+                })
+                .collect(),
+            _ => Vec::new(),
+        };
+        Observation { step, t_s, vehicles }
+    }
+
+    /// Takes the external controller's command for the current step (`log`: its `log`
+    /// object as compact JSON, recorded as an event). Refused, with nothing changed, when no
+    /// command is due or it does not fit: the wrong number of vehicles, the wrong level, a
+    /// number that is not finite, a set-point out of range. Events: see [`Self::events`].
+    pub fn supply_command(
+        &mut self,
+        vehicles: &[VehicleCommand],
+        log: Option<String>,
+    ) -> Result<(), CommandError> {
+        let (step, t_s) = (self.frame.step, self.frame.t_s);
+        let Controller::Outside(out) = &mut self.controller else {
+            return Err(CommandError::new("(root)", "this run is not under external control"));
+        };
+        out.take(step, vehicles, log.clone())?;
+        self.events.clear();
+        if let Some(log) = log {
+            self.events.push(Event { step, t_s, vehicle: 0, kind: EventKind::ControllerLog { log } });
+        }
+        self.apply_outside();
+        Ok(())
+    }
+
+    /// No command came in time: under `on_timeout: hold` keeps the command in force, records a
+    /// `command_held` event per vehicle and returns true; otherwise returns false (the run
+    /// is to end `failed`).
+    pub fn hold_command(&mut self) -> bool {
+        let (step, t_s) = (self.frame.step, self.frame.t_s);
+        let Controller::Outside(out) = &mut self.controller else { return false };
+        if !out.hold(step) {
+            return false;
+        }
+        self.events.clear();
+        for vehicle in 0..self.frame.vehicles.len() {
+            self.events.push(Event { step, t_s, vehicle, kind: EventKind::CommandHeld });
+        }
+        self.apply_outside();
+        true
+    }
+
+    /// Feeds back one recorded command (a replay): supplied or held as it was.
+    pub fn replay_command(&mut self, record: &CommandRecord) -> Result<(), CommandError> {
+        if record.step != self.frame.step {
+            return Err(CommandError::new(
+                "step",
+                format!("recorded for step {}, the run is at step {}", record.step, self.frame.step),
+            ));
+        }
+        if record.held {
+            if self.hold_command() {
+                return Ok(());
+            }
+            return Err(CommandError::new("held", "the scenario does not hold on timeout"));
+        }
+        self.supply_command(&record.vehicles, record.log.clone())
+    }
+
+    /// Every command taken so far under external control, one per control period.
+    pub fn command_log(&self) -> &[CommandRecord] {
+        match &self.controller {
+            Controller::Outside(out) => out.log(),
+            _ => &[],
+        }
+    }
+
+    /// Vehicle `i`'s autopilot set-point in force, when set-points are flown.
+    pub fn setpoint(&self, i: usize) -> Option<Setpoint> {
+        match &self.controller {
+            Controller::Outside(out) => out.setpoint(i, self.frame.t_s),
+            _ => None,
+        }
+    }
+
+    /// Whether this run's vehicles fly autopilot set-points (the CSV gets set-point columns).
+    pub fn flies_setpoints(&self) -> bool {
+        match &self.controller {
+            Controller::Outside(out) => out.flies_setpoints(),
+            _ => false,
+        }
+    }
+
+    /// Every vehicle's command for the step from now, from the outside commands in force.
+    fn apply_outside(&mut self) {
+        let (step, t_s) = (self.frame.step, self.frame.t_s);
+        let Controller::Outside(out) = &mut self.controller else { return };
+        for (vehicle, (vf, plant)) in self.frame.vehicles.iter_mut().zip(&self.plants).enumerate() {
+            let wanted = out.wanted(vehicle, plant, &vf.state, t_s);
+            apply_command(vf, &plant.model, wanted, &mut self.events, step, t_s, vehicle);
         }
     }
 
@@ -572,7 +733,7 @@ impl World {
         let t_s = self.frame.t_s;
         let step = self.frame.step;
         // Only the formation metrics use it: open loop skips the modulo.
-        let record = matches!(self.controller, Controller::Formation(_)) && self.is_record_step();
+        let record = self.metrics.is_some() && self.is_record_step();
         match &mut self.controller {
             Controller::OpenLoop(ol) => {
                 if !starts_by(self.open_loop_next_switch_s, t_s) {
@@ -630,6 +791,55 @@ impl World {
                     vf.formation = Some(update.frame);
                 }
             }
+            Controller::Outside(out) => {
+                let due = out.begin_step(step);
+                let water_m =
+                    self.water.as_ref().map_or(Vector3::zeros(), |w| w.current.displacement_m());
+                let mut scratch = out.take_scratch();
+                for (vehicle, ((vf, plant), trig)) in
+                    self.frame.vehicles.iter_mut().zip(&self.plants).zip(&self.trig).enumerate()
+                {
+                    match (out.observer.as_mut(), self.metrics.as_mut()) {
+                        (Some(run), Some(metrics)) => {
+                            let update = run.update(
+                                vehicle,
+                                plant,
+                                &vf.state,
+                                trig,
+                                step,
+                                t_s,
+                                &water_m,
+                                &mut scratch,
+                            );
+                            metrics.observe(
+                                vehicle,
+                                t_s,
+                                self.dt_s,
+                                &update.frame,
+                                run.clearances(),
+                                vf.saturated,
+                                record,
+                            );
+                            vf.formation = Some(update.frame);
+                        }
+                        _ => out.sense(vehicle, &vf.state, trig, step, t_s, &mut self.events),
+                    }
+                }
+                // The observer's own decisions (clamp) are not the vehicles'; what the sonar
+                // and the geometry say is.
+                self.events.extend(scratch.drain(..).filter(|e| {
+                    matches!(
+                        e.kind,
+                        EventKind::ObstacleDetected { .. }
+                            | EventKind::CollisionStart
+                            | EventKind::CollisionEnd
+                    )
+                }));
+                out.put_scratch(scratch);
+                if !due {
+                    self.apply_outside();
+                }
+            }
         }
     }
 
@@ -640,6 +850,33 @@ impl World {
             stats.peak_speed_sq = stats.peak_speed_sq.max(speed_sq);
         }
     }
+}
+
+/// The controller and metrics of outside control: the observer when there is a structure.
+fn outside(
+    scenario: &Scenario,
+    source: Source,
+    n: usize,
+) -> (Controller, Option<FormationMetrics>) {
+    let sonar = scenario.sonar.unwrap_or_default();
+    let (observer, metrics) = match &scenario.structure {
+        Some(structure) => {
+            let run = FormationRun::new(
+                Formation { trapped: None, ..Formation::default() },
+                VirtualStructure::new(structure),
+                scenario.obstacles.clone(),
+                sonar,
+                scenario.dt_s,
+                n,
+                scenario.disturbances.as_ref().and_then(|d| AcousticLink::new(d, scenario.dt_s, n)),
+            );
+            let metrics = FormationMetrics::new(n, run.n_obstacles(), run.lambda(), structure);
+            (Some(Box::new(run)), Some(metrics))
+        }
+        None => (None, None),
+    };
+    let out = Outside::new(source, n, scenario.dt_s, observer, &scenario.obstacles, sonar);
+    (Controller::Outside(Box::new(out)), metrics)
 }
 
 /// Adds `dt_s` to the saturated time of each saturated actuator.
