@@ -56,6 +56,11 @@ pub const FORMATION_COLUMNS: [&str; 25] = [
     "detected_mask",
 ];
 
+/// The columns runs that fly autopilot set-points add, after the others: the set-point in
+/// force, empty (CSV) or `null` (JSON) for the one of each pair not in use.
+pub const SETPOINT_COLUMNS: [&str; 5] =
+    ["sp_speed_mps", "sp_depth_m", "sp_pitch_rad", "sp_heading_rad", "sp_yaw_rate_radps"];
+
 /// Columns printed as whole numbers in CSV (a vehicle number, flags, a bit mask).
 const INTEGER_COLUMNS: [&str; 7] = [
     "vehicle",
@@ -83,7 +88,19 @@ pub fn columns_for(first: Option<&Frame>) -> Vec<&'static str> {
     if first.is_some_and(is_formation) {
         columns.extend(FORMATION_COLUMNS);
     }
+    if first.is_some_and(flies_setpoints) {
+        columns.extend(SETPOINT_COLUMNS);
+    }
     columns
+}
+
+/// Whether `columns` hold the formation columns, and the set-point columns.
+fn widths(columns: &[&str]) -> (bool, bool) {
+    (columns.contains(&FORMATION_COLUMNS[0]), columns.contains(&SETPOINT_COLUMNS[0]))
+}
+
+fn flies_setpoints(frame: &Frame) -> bool {
+    frame.vehicles.first().is_some_and(|v| v.setpoint.is_some())
 }
 
 fn is_formation(frame: &Frame) -> bool {
@@ -91,8 +108,8 @@ fn is_formation(frame: &Frame) -> bool {
 }
 
 /// Appends one row per vehicle of `frame` to `values` (row-major); `wide`: with the formation
-/// columns.
-fn push_rows(frame: &Frame, wide: bool, values: &mut Vec<f64>) {
+/// columns; `setpoints`: with the set-point columns.
+fn push_rows(frame: &Frame, wide: bool, setpoints: bool, values: &mut Vec<f64>) {
     for (i, v) in frame.vehicles.iter().enumerate() {
         values.push(frame.t_s);
         values.push(i as f64);
@@ -128,6 +145,9 @@ fn push_rows(frame: &Frame, wide: bool, values: &mut Vec<f64>) {
                 f.detected_mask as f64,
             ]);
         }
+        if setpoints {
+            values.extend(v.setpoint.unwrap_or([f64::NAN; 5]));
+        }
     }
 }
 
@@ -140,6 +160,8 @@ pub struct RowWriter {
     columns: Vec<&'static str>,
     /// Per column: printed as a whole number in CSV.
     integer: Vec<bool>,
+    /// Set-point columns: NaN (not in use) is written empty.
+    optional: Vec<bool>,
     rows_written: u64,
 }
 
@@ -147,7 +169,8 @@ impl RowWriter {
     /// A writer of rows with these columns.
     pub fn new(format: Format, columns: Vec<&'static str>) -> Self {
         let integer = columns.iter().map(|c| INTEGER_COLUMNS.contains(c)).collect();
-        Self { format, columns, integer, rows_written: 0 }
+        let optional = columns.iter().map(|c| SETPOINT_COLUMNS.contains(c)).collect();
+        Self { format, columns, integer, optional, rows_written: 0 }
     }
 
     /// The columns.
@@ -175,9 +198,14 @@ impl RowWriter {
     pub fn row(&mut self, row: &[f64], out: &mut Vec<u8>) {
         match self.format {
             Format::Csv => {
-                for (j, (x, integer)) in row.iter().zip(&self.integer).enumerate() {
+                for (j, ((x, integer), optional)) in
+                    row.iter().zip(&self.integer).zip(&self.optional).enumerate()
+                {
                     if j > 0 {
                         out.push(b',');
+                    }
+                    if *optional && x.is_nan() {
+                        continue;
                     }
                     // Writing to a Vec cannot fail.
                     let _ =
@@ -241,7 +269,8 @@ impl Trajectory {
         if self.values.is_empty() && self.columns.len() == BASE_COLUMNS.len() {
             self.columns = columns_for(Some(frame));
         }
-        push_rows(frame, self.columns.len() > BASE_COLUMNS.len(), &mut self.values);
+        let (wide, setpoints) = widths(&self.columns);
+        push_rows(frame, wide, setpoints, &mut self.values);
     }
 
     /// Writes CSV: a header, then every row; numbers in shortest round-trip form.
@@ -316,7 +345,7 @@ impl Chunks {
             self.rows.head(&mut out);
         }
         let width = self.rows.columns().len();
-        let wide = width > BASE_COLUMNS.len();
+        let (wide, setpoints) = widths(self.rows.columns());
         while out.len() < chunk_bytes {
             if self.next_row * width >= self.pending.len() {
                 let next =
@@ -329,7 +358,7 @@ impl Chunks {
                 self.next_frame += 1;
                 self.pending.clear();
                 self.next_row = 0;
-                push_rows(f.as_ref(), wide, &mut self.pending);
+                push_rows(f.as_ref(), wide, setpoints, &mut self.pending);
                 continue;
             }
             let at = self.next_row * width;

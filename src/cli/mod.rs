@@ -3,6 +3,7 @@
 //! codes are a contract; `tests/deploy_files.rs` checks `serve --help` against the deployment
 //! files.
 
+mod controller;
 mod documents;
 mod healthcheck;
 mod run;

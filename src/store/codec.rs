@@ -32,6 +32,14 @@ const SAT_RUDDER: u8 = 1 << 3;
 const CLAMPED: u8 = 1 << 4;
 const TRAPPED: u8 = 1 << 5;
 
+/// Tag of the optional set-point section after the vehicles (runs that fly autopilot
+/// set-points): per vehicle, 5 columns (`VehicleFrame::setpoint`). Blobs without it are the
+/// format as it was before set-points, and decode as they did.
+const SETPOINT_TAG: &[u8; 8] = b"SETPNTS1";
+
+/// Set-point values per vehicle-frame.
+const SETPOINT_FIELDS: usize = 5;
+
 /// Why a blob could not be decoded.
 #[derive(Debug, thiserror::Error)]
 pub enum CodecError {
@@ -89,6 +97,7 @@ fn vehicle_frame(x: &[f64; F64_FIELDS], flags: u8, mask: u64) -> VehicleFrame {
         command: Actuators { thrust_n: x[12], stern_rad: x[13], rudder_rad: x[14] },
         saturated: [flags & SAT_THRUST != 0, flags & SAT_STERN != 0, flags & SAT_RUDDER != 0],
         formation,
+        setpoint: None,
     }
 }
 
@@ -151,6 +160,20 @@ pub fn encode<F: AsRef<Frame>>(frames: &[F]) -> Vec<u8> {
             frames.iter().map(|f| f.as_ref().vehicles[v].formation.map_or(0, |x| x.detected_mask)),
         );
     }
+    let flies = frames.first().is_some_and(|f| f.as_ref().vehicles.iter().any(|v| v.setpoint.is_some()));
+    if flies {
+        raw.extend_from_slice(SETPOINT_TAG);
+        for v in 0..n_vehicles {
+            for k in 0..SETPOINT_FIELDS {
+                put_column(
+                    &mut raw,
+                    frames.iter().map(|f| {
+                        f.as_ref().vehicles[v].setpoint.map_or(f64::NAN, |s| s[k]).to_bits()
+                    }),
+                );
+            }
+        }
+    }
     zstd::bulk::compress(&raw, ZSTD_LEVEL).expect("zstd compresses any input held in memory")
 }
 
@@ -176,7 +199,10 @@ pub fn decode(blob: &[u8], max_raw_bytes: usize) -> Result<Vec<Frame>, CodecErro
     let expected = n_frames
         .checked_mul(16 + n_vehicles.saturating_mul(8 * F64_FIELDS + 9))
         .ok_or(CodecError::Format("sizes overflow"))?;
-    if input.len() != expected {
+    let with_setpoints = expected
+        .checked_add(8 + n_frames.saturating_mul(n_vehicles).saturating_mul(8 * SETPOINT_FIELDS))
+        .ok_or(CodecError::Format("sizes overflow"))?;
+    if input.len() != expected && input.len() != with_setpoints {
         return Err(CodecError::Format("length does not match the header"));
     }
     let steps = get_column(&mut input, n_frames)?;
@@ -202,6 +228,23 @@ pub fn decode(blob: &[u8], max_raw_bytes: usize) -> Result<Vec<Frame>, CodecErro
         let masks = get_column(&mut input, n_frames)?;
         for (((frame, row), &fl), mask) in frames.iter_mut().zip(&rows).zip(flag_bytes).zip(masks) {
             frame.vehicles.push(vehicle_frame(row, fl, mask));
+        }
+    }
+    if !input.is_empty() {
+        if &input[..8] != SETPOINT_TAG {
+            return Err(CodecError::Format("unknown section after the vehicles"));
+        }
+        input = &input[8..];
+        for v in 0..n_vehicles {
+            let mut rows = vec![[0.0; SETPOINT_FIELDS]; n_frames];
+            for k in 0..SETPOINT_FIELDS {
+                for (row, w) in rows.iter_mut().zip(get_column(&mut input, n_frames)?) {
+                    row[k] = f64::from_bits(w);
+                }
+            }
+            for (frame, row) in frames.iter_mut().zip(rows) {
+                frame.vehicles[v].setpoint = Some(row);
+            }
         }
     }
     Ok(frames)

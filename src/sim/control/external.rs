@@ -153,6 +153,20 @@ impl AutopilotSchedule {
     }
 }
 
+/// A set-point as the trajectory's set-point columns: (speed [m/s], depth [m], pitch [rad],
+/// heading [rad], yaw rate [rad/s]), NaN for the one of each pair not in use.
+pub fn setpoint_columns(sp: &Setpoint) -> [f64; 5] {
+    let (depth, pitch) = match sp.vertical {
+        Vertical::DepthM(d) => (d, f64::NAN),
+        Vertical::PitchRad(p) => (f64::NAN, p),
+    };
+    let (heading, yaw_rate) = match sp.lateral {
+        Lateral::HeadingRad(h) => (h, f64::NAN),
+        Lateral::YawRateRadps(r) => (f64::NAN, r),
+    };
+    [sp.speed_mps, depth, pitch, heading, yaw_rate]
+}
+
 /// One vehicle's part of a command.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum VehicleCommand {

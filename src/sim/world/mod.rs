@@ -17,7 +17,7 @@ pub use structure::{MotionSegment, Structure, VirtualStructure, spherical};
 pub use summary::{FinalState, FormationSummary, Summary, VehicleSummary};
 
 use crate::sim::control::autopilot::Setpoint;
-use crate::sim::control::external::{CommandError, External, VehicleCommand};
+use crate::sim::control::external::{CommandError, External, VehicleCommand, setpoint_columns};
 use crate::sim::control::{Control, Formation, OpenLoop, starts_by};
 use crate::sim::disturbance::current::{ground_velocity, step_in_current};
 use crate::sim::disturbance::dispersion::disperse;
@@ -42,6 +42,9 @@ pub struct VehicleFrame {
     pub saturated: [bool; 3],
     /// Formation quantities (leader, errors, V₂, clearance); `None` under open-loop control.
     pub formation: Option<FormationFrame>,
+    /// The autopilot set-point in force when set-points are flown: (speed [m/s], depth [m],
+    /// pitch [rad], heading [rad], yaw rate [rad/s]), NaN for the one of each pair not used.
+    pub setpoint: Option<[f64; 5]>,
 }
 
 /// What the formation controller sees and computes for one vehicle at one instant
@@ -655,9 +658,13 @@ impl World {
     fn apply_outside(&mut self) {
         let (step, t_s) = (self.frame.step, self.frame.t_s);
         let Controller::Outside(out) = &mut self.controller else { return };
+        let flies = out.flies_setpoints();
         for (vehicle, (vf, plant)) in self.frame.vehicles.iter_mut().zip(&self.plants).enumerate() {
             let wanted = out.wanted(vehicle, plant, &vf.state, t_s);
             apply_command(vf, &plant.model, wanted, &mut self.events, step, t_s, vehicle);
+            if flies {
+                vf.setpoint = out.setpoint(vehicle, t_s).map(|sp| setpoint_columns(&sp));
+            }
         }
     }
 
