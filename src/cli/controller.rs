@@ -90,12 +90,18 @@ impl ChildController {
     }
 
     fn send(&mut self, line: &str) -> Result<(), SimError> {
-        let step_err = || SimError::Controller("the controller closed its input".into());
-        let w = self.stdin.as_mut().ok_or_else(step_err)?;
-        w.write_all(line.as_bytes())
-            .and_then(|()| w.write_all(b"\n"))
-            .and_then(|()| w.flush())
-            .map_err(|_| step_err())
+        let written = self.stdin.as_mut().is_some_and(|w| {
+            w.write_all(line.as_bytes())
+                .and_then(|()| w.write_all(b"\n"))
+                .and_then(|()| w.flush())
+                .is_ok()
+        });
+        if written {
+            return Ok(());
+        }
+        self.stdin = None;
+        let status = self.exit_status();
+        Err(SimError::Controller(format!("the controller closed its input (exited: {status})")))
     }
 
     fn exit_status(&mut self) -> String {
