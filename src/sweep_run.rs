@@ -2,8 +2,9 @@
 //! variant order. The CLI (`shoal sweep`) and the sweep benchmark use this; the service runs
 //! variants on its own worker pool instead (`engine::sweeps`).
 
-use crate::sim::scenario::Limits;
-use crate::sim::sweep::{Sweep, VariantOutcome};
+use crate::run::Commander;
+use crate::sim::scenario::{Limits, Scenario};
+use crate::sim::sweep::{Sweep, VariantOutcome, VariantRun};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
@@ -16,7 +17,24 @@ pub fn run_sweep(
     limits: &Limits,
     workers: usize,
     stop: &AtomicBool,
+    on_row: impl FnMut(VariantOutcome),
+) -> u64 {
+    run_sweep_with(sweep, limits, workers, stop, on_row, None)
+}
+
+/// Makes a variant's commander (an external controller process) from its scenario.
+pub type CommanderFactory<'a> =
+    &'a (dyn Fn(&Scenario) -> Result<Box<dyn Commander>, String> + Sync);
+
+/// [`run_sweep`] with, under external control, one commander per running variant from
+/// `commanders` (a variant whose commander cannot be made ends `failed` with why).
+pub fn run_sweep_with(
+    sweep: &Sweep,
+    limits: &Limits,
+    workers: usize,
+    stop: &AtomicBool,
     mut on_row: impl FnMut(VariantOutcome),
+    commanders: Option<CommanderFactory<'_>>,
 ) -> u64 {
     let total = sweep.total();
     let next = AtomicU64::new(0);
@@ -32,7 +50,11 @@ pub fn run_sweep(
                     if k >= total {
                         break;
                     }
-                    if tx.send(sweep.run_variant(k, limits)).is_err() {
+                    let row = match commanders {
+                        None => sweep.run_variant(k, limits),
+                        Some(make) => run_commanded(sweep, k, limits, make),
+                    };
+                    if tx.send(row).is_err() {
                         break;
                     }
                 }
@@ -50,4 +72,28 @@ pub fn run_sweep(
         }
     });
     handed
+}
+
+/// Variant `k` with its own commander, which is told how the run ended.
+fn run_commanded(
+    sweep: &Sweep,
+    k: u64,
+    limits: &Limits,
+    make: CommanderFactory<'_>,
+) -> VariantOutcome {
+    let mut run = match VariantRun::start(sweep, k, limits) {
+        Ok(run) => run,
+        Err(row) => return row,
+    };
+    let mut commander = match make(run.scenario()) {
+        Ok(c) => c,
+        Err(reason) => return run.failed(reason),
+    };
+    let row = loop {
+        if let Some(row) = run.advance_with(u64::MAX, &mut |w| commander.answer(w)) {
+            break row;
+        }
+    };
+    commander.finish(row.status.as_str(), row.reason.as_deref());
+    row
 }

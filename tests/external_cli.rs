@@ -324,3 +324,39 @@ fn the_leader_follower_example_holds_the_realistic_formation() {
         assert!(row[col("sp_pitch_rad")].is_empty(), "pitch is unused: empty");
     }
 }
+
+/// `shoal sweep --controller`: one controller process per running variant; every variant
+/// completes, and a variant whose controller fails says why in its row.
+#[test]
+fn a_sweep_runs_one_controller_per_variant() {
+    let dir = TempDir::new("sweep");
+    let base = short_external("fail", 10.0, 1.0);
+    let sweep = json!({
+        "base": base,
+        "vary": [{"path": "control.period_s", "values": [0.01, 0.05, 0.1, 0.2]}]
+    });
+    let doc = write(dir.path(), "sweep.json", &sweep);
+    let out_csv = dir.path().join("rows.csv");
+    // Fails the variant at period 0.2 s (a controller that exits at once there).
+    let body = "if hello['period_s'] == 0.2:\n    sys.exit(5)\nsend(ok(msg))";
+    // (Its processes share one `seen.jsonl`; this test does not read it.)
+    let controller = python_controller(dir.path(), body);
+    let out = shoal(&[
+        "sweep",
+        doc.to_str().unwrap(),
+        "--workers",
+        "2",
+        "--controller",
+        &controller,
+        "--out",
+        out_csv.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rows = std::fs::read_to_string(&out_csv).unwrap();
+    let lines: Vec<&str> = rows.lines().collect();
+    assert_eq!(lines.len(), 5, "{rows}");
+    for line in &lines[1..4] {
+        assert!(line.contains(",completed,"), "{line}");
+    }
+    assert!(lines[4].contains(",failed,") && lines[4].contains("exit status: 5"), "{}", lines[4]);
+}

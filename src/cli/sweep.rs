@@ -6,7 +6,9 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use shoal::sim::scenario::Limits;
 use shoal::sim::sweep::{Sweep, VariantOutcome, aggregate, parse_sweep};
-use shoal::sweep_run::run_sweep;
+use super::controller::ChildController;
+use shoal::run::Commander;
+use shoal::sweep_run::{CommanderFactory, run_sweep_with};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -30,6 +32,10 @@ pub struct SweepArgs {
     /// Most integration steps one variant may take.
     #[arg(long, default_value_t = Limits::default().max_steps)]
     max_steps: u64,
+    /// An external controller for variants under `control.kind = "external"`: a shell command
+    /// started once per running variant (JSON lines on its stdin/stdout, as `shoal run`).
+    #[arg(long)]
+    controller: Option<String>,
 }
 
 /// Runs the sweep of `args`; an invalid document prints each problem with its JSON path on
@@ -51,12 +57,25 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
     let workers = args.workers.unwrap_or_else(|| {
         std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
     });
-    run_all(&sweep, &limits, workers, args.out.as_deref())
+    run_all(&sweep, &limits, workers, args.out.as_deref(), args.controller.as_deref())
 }
 
 /// Rows are written as they arrive (in variant order), so an interrupted sweep leaves the rows
 /// it finished.
-fn run_all(sweep: &Sweep, limits: &Limits, workers: usize, out: Option<&Path>) -> Result<ExitCode> {
+fn run_all(
+    sweep: &Sweep,
+    limits: &Limits,
+    workers: usize,
+    out: Option<&Path>,
+    controller: Option<&str>,
+) -> Result<ExitCode> {
+    let make = |scenario: &shoal::sim::scenario::Scenario| -> Result<Box<dyn Commander>, String> {
+        let cmd = controller.unwrap_or_default();
+        ChildController::spawn(cmd, scenario, "")
+            .map(|c| Box::new(c) as Box<dyn Commander>)
+            .map_err(|e| e.to_string())
+    };
+    let commanders: Option<CommanderFactory<'_>> = controller.map(|_| &make as CommanderFactory<'_>);
     let format = OutFormat::of(out)?.unwrap_or(OutFormat::Csv);
     let mut writer = match out {
         Some(path) => Some(std::io::BufWriter::new(
@@ -84,7 +103,7 @@ fn run_all(sweep: &Sweep, limits: &Limits, workers: usize, out: Option<&Path>) -
     let mut rows = Vec::with_capacity(sweep.total().min(1 << 20) as usize);
     let mut write_error = None;
     let stop = AtomicBool::new(false);
-    run_sweep(sweep, limits, workers, &stop, |row| {
+    run_sweep_with(sweep, limits, workers, &stop, |row| {
         if let Some(w) = writer.as_mut() {
             let line = match format {
                 OutFormat::Csv => sweep.csv_row(&row),
@@ -104,7 +123,7 @@ fn run_all(sweep: &Sweep, limits: &Limits, workers: usize, out: Option<&Path>) -
         }
         // Only the metrics are kept for the statistics (not the values or reasons).
         rows.push(VariantOutcome { values: Vec::new(), reason: None, ..row });
-    });
+    }, commanders);
     let wall_s = started.elapsed().as_secs_f64();
     if let Some(b) = bar {
         b.finish_and_clear();

@@ -1,8 +1,8 @@
 //! Running one variant to its summary, the row of metrics it gives, and statistics over rows.
 
 use super::Sweep;
-use crate::sim::scenario::Limits;
-use crate::sim::world::{Summary, World};
+use crate::sim::scenario::{Limits, Scenario};
+use crate::sim::world::{SimError, Summary, World};
 
 /// How a variant ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -153,6 +153,7 @@ pub struct VariantRun {
     variant: u64,
     values: Vec<f64>,
     world: World,
+    scenario: Scenario,
 }
 
 impl VariantRun {
@@ -174,7 +175,43 @@ impl VariantRun {
         let scenario =
             super::scenario_of(&v.document, limits).map_err(|e| invalid(e.to_string()))?;
         let world = World::new(&scenario, limits).map_err(|e| invalid(e.to_string()))?;
-        Ok(Self { variant: k, values: v.values, world })
+        Ok(Self { variant: k, values: v.values, world, scenario })
+    }
+
+    /// The variant's scenario document.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// The row of a variant that could not run (its controller would not start).
+    pub fn failed(&self, reason: String) -> VariantOutcome {
+        self.outcome(VariantStatus::Failed, Some(reason))
+    }
+
+    /// [`Self::advance`] with `answer` giving the world each command it asks for (under
+    /// external control); an error ends the variant `failed` with it as the reason.
+    pub fn advance_with(
+        &mut self,
+        max_steps: u64,
+        answer: &mut dyn FnMut(&mut World) -> Result<(), SimError>,
+    ) -> Option<VariantOutcome> {
+        let target = self.world.frame().step.saturating_add(max_steps);
+        loop {
+            if self.world.awaiting_command()
+                && let Err(e) = answer(&mut self.world)
+            {
+                return Some(self.outcome(VariantStatus::Failed, Some(e.to_string())));
+            }
+            if self.world.is_done() {
+                return Some(self.outcome(VariantStatus::Completed, None));
+            }
+            if self.world.frame().step >= target {
+                return None;
+            }
+            if let Err(e) = self.world.step() {
+                return Some(self.outcome(VariantStatus::Failed, Some(e.to_string())));
+            }
+        }
     }
 
     /// Variant number.
