@@ -360,3 +360,40 @@ fn a_sweep_runs_one_controller_per_variant() {
     }
     assert!(lines[4].contains(",failed,") && lines[4].contains("exit status: 5"), "{}", lines[4]);
 }
+
+/// `kind: "autopilot"`: the schedule's set-points are flown, and recorded as columns.
+#[test]
+fn an_autopilot_mission_flies_its_schedule() {
+    let dir = TempDir::new("mission");
+    let doc = repo().join("examples/autopilot-mission.json");
+    let csv = dir.path().join("mission.csv");
+    let out = shoal(&["run", doc.to_str().unwrap(), "--out", csv.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    assert!(!header.contains(&"leader_x_m"), "no structure, no formation columns");
+    let col = |name: &str| header.iter().position(|c| *c == name).unwrap();
+    let rows: Vec<Vec<String>> =
+        text.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect();
+    let at = |t: f64, v: usize| {
+        rows.iter()
+            .find(|r| (r[0].parse::<f64>().unwrap() - t).abs() < 1e-9 && r[1] == v.to_string())
+            .unwrap()
+            .clone()
+    };
+    let num = |r: &[String], c: &str| r[col(c)].parse::<f64>().unwrap();
+    // Vehicle 0 at 115 s: 20 m deep, heading 045; at 200 s: heading 180 (ψ unwrapped).
+    let r = at(115.0, 0);
+    assert!((num(&r, "z_m") - 20.0).abs() < 0.5, "depth {}", num(&r, "z_m"));
+    assert!((num(&r, "psi_rad").to_degrees() - 45.0).abs() < 2.0);
+    assert_eq!(num(&r, "sp_depth_m"), 20.0);
+    assert!(r[col("sp_pitch_rad")].is_empty() && r[col("sp_yaw_rate_radps")].is_empty());
+    let r = at(200.0, 0);
+    let psi = num(&r, "psi_rad").to_degrees().rem_euclid(360.0);
+    assert!((psi - 180.0).abs() < 2.0, "heading {psi}");
+    // Vehicle 1 until 120 s: pitch and yaw-rate set-points, depth and heading columns empty.
+    let r = at(100.0, 1);
+    assert!(r[col("sp_depth_m")].is_empty() && r[col("sp_heading_rad")].is_empty());
+    assert!((num(&r, "sp_yaw_rate_radps") - 3f64.to_radians()).abs() < 1e-12);
+    assert!((num(&r, "r_radps").to_degrees() - 3.0).abs() < 0.5, "{}", num(&r, "r_radps"));
+}

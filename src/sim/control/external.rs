@@ -148,7 +148,7 @@ impl AutopilotSchedule {
         self.schedule
             .iter()
             .filter(|e| e.vehicle.is_none_or(|v| v == i) && super::starts_by(e.from_s, t_s))
-            .last()
+            .next_back()
             .and_then(|e| e.setpoint().ok())
     }
 }
