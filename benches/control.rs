@@ -193,6 +193,36 @@ print(json.dumps({{"end": end, "wall_s": wall, "steps": s["progress"]["step"]}})
     (r["steps"].as_f64().expect("steps") + 1.0) / r["wall_s"].as_f64().expect("wall_s")
 }
 
+/// Wall time [s] of `examples/leader_follower.py --ws` flying the 300 s
+/// `examples/remus-realistic-external.json` on a session (period 0.1 s: 3001 round trips).
+fn leader_follower_ws_wall_s(server: &Server) -> f64 {
+    let script = format!(
+        r#"
+import json, subprocess, sys, time, urllib.request
+base = {base:?}
+doc = open({scenario:?}).read().encode()
+req = urllib.request.Request(base + "/api/v1/sessions", data=doc,
+                             headers={{"content-type": "application/json"}})
+sid = json.load(urllib.request.urlopen(req))["id"]
+url = base.replace("http", "ws", 1) + "/api/v1/sessions/" + sid + "/control"
+t = time.perf_counter()
+out = subprocess.run([sys.executable, {lf:?}, "--ws", url], capture_output=True, text=True)
+wall = time.perf_counter() - t
+print(json.dumps({{"end": json.loads(out.stdout), "wall_s": wall}}))
+"#,
+        base = server.base,
+        scenario = repo().join("examples/remus-realistic-external.json").to_str().expect("utf-8"),
+        lf = repo().join("examples/leader_follower.py").to_str().expect("utf-8"),
+    );
+    let out = Command::new("python3").args(["-c", &script]).output().expect("python3 runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let r: Value = serde_json::from_str(text.trim()).unwrap_or_else(|e| {
+        panic!("{e}: {text} {}", String::from_utf8_lossy(&out.stderr));
+    });
+    assert_eq!(r["end"]["status"], "completed", "{r}");
+    r["wall_s"].as_f64().expect("wall_s")
+}
+
 fn main() {
     let repeats: usize =
         std::env::var("CONTROL_BENCH_REPEATS").ok().and_then(|v| v.parse().ok()).unwrap_or(3);
@@ -220,6 +250,12 @@ fn main() {
         let doc = scenario(100.0, external());
         let rate = median((0..repeats).map(|_| websocket_rate(&server, &doc)).collect());
         println!("| WebSocket | Python | {rate:.0} | ≥ 3000 |");
+        let wall = median((0..repeats).map(|_| leader_follower_ws_wall_s(&server)).collect());
+        println!();
+        println!(
+            "examples/leader_follower.py over the WebSocket, remus-realistic-external (300 s, \
+             period 0.1 s): {wall:.2} s of wall time (target < 10 s)"
+        );
     } else {
         println!("| WebSocket | Python | skipped: `pip install websockets` | ≥ 3000 |");
     }

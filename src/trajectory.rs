@@ -100,7 +100,7 @@ fn widths(columns: &[&str]) -> (bool, bool) {
 }
 
 fn flies_setpoints(frame: &Frame) -> bool {
-    frame.vehicles.first().is_some_and(|v| v.setpoint.is_some())
+    !frame.setpoints.is_empty()
 }
 
 fn is_formation(frame: &Frame) -> bool {
@@ -146,7 +146,7 @@ fn push_rows(frame: &Frame, wide: bool, setpoints: bool, values: &mut Vec<f64>) 
             ]);
         }
         if setpoints {
-            values.extend(v.setpoint.unwrap_or([f64::NAN; 5]));
+            values.extend(frame.setpoints.get(i).copied().unwrap_or([f64::NAN; 5]));
         }
     }
 }

@@ -33,7 +33,7 @@ const CLAMPED: u8 = 1 << 4;
 const TRAPPED: u8 = 1 << 5;
 
 /// Tag of the optional set-point section after the vehicles (runs that fly autopilot
-/// set-points): per vehicle, 5 columns (`VehicleFrame::setpoint`). Blobs without it are the
+/// set-points): per vehicle, 5 columns (`Frame::setpoints`). Blobs without it are the
 /// format as it was before set-points, and decode as they did.
 const SETPOINT_TAG: &[u8; 8] = b"SETPNTS1";
 
@@ -97,7 +97,6 @@ fn vehicle_frame(x: &[f64; F64_FIELDS], flags: u8, mask: u64) -> VehicleFrame {
         command: Actuators { thrust_n: x[12], stern_rad: x[13], rudder_rad: x[14] },
         saturated: [flags & SAT_THRUST != 0, flags & SAT_STERN != 0, flags & SAT_RUDDER != 0],
         formation,
-        setpoint: None,
     }
 }
 
@@ -160,7 +159,7 @@ pub fn encode<F: AsRef<Frame>>(frames: &[F]) -> Vec<u8> {
             frames.iter().map(|f| f.as_ref().vehicles[v].formation.map_or(0, |x| x.detected_mask)),
         );
     }
-    let flies = frames.first().is_some_and(|f| f.as_ref().vehicles.iter().any(|v| v.setpoint.is_some()));
+    let flies = frames.first().is_some_and(|f| !f.as_ref().setpoints.is_empty());
     if flies {
         raw.extend_from_slice(SETPOINT_TAG);
         for v in 0..n_vehicles {
@@ -168,7 +167,7 @@ pub fn encode<F: AsRef<Frame>>(frames: &[F]) -> Vec<u8> {
                 put_column(
                     &mut raw,
                     frames.iter().map(|f| {
-                        f.as_ref().vehicles[v].setpoint.map_or(f64::NAN, |s| s[k]).to_bits()
+                        f.as_ref().setpoints.get(v).map_or(f64::NAN, |s| s[k]).to_bits()
                     }),
                 );
             }
@@ -214,6 +213,7 @@ pub fn decode(blob: &[u8], max_raw_bytes: usize) -> Result<Vec<Frame>, CodecErro
             step,
             t_s: f64::from_bits(t),
             vehicles: Vec::with_capacity(n_vehicles),
+            setpoints: Vec::new(),
         })
         .collect();
     for _ in 0..n_vehicles {
@@ -243,7 +243,7 @@ pub fn decode(blob: &[u8], max_raw_bytes: usize) -> Result<Vec<Frame>, CodecErro
                 }
             }
             for (frame, row) in frames.iter_mut().zip(rows) {
-                frame.vehicles[v].setpoint = Some(row);
+                frame.setpoints.push(row);
             }
         }
     }

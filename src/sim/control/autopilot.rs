@@ -31,8 +31,6 @@ use super::wrap_angle;
 use crate::sim::model::{Actuators, Plant, VehicleState};
 use serde::{Deserialize, Serialize};
 
-#[cfg(test)]
-mod tests;
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 

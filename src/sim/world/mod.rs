@@ -42,9 +42,6 @@ pub struct VehicleFrame {
     pub saturated: [bool; 3],
     /// Formation quantities (leader, errors, V₂, clearance); `None` under open-loop control.
     pub formation: Option<FormationFrame>,
-    /// The autopilot set-point in force when set-points are flown: (speed [m/s], depth [m],
-    /// pitch [rad], heading [rad], yaw rate [rad/s]), NaN for the one of each pair not used.
-    pub setpoint: Option<[f64; 5]>,
 }
 
 /// What the formation controller sees and computes for one vehicle at one instant
@@ -164,6 +161,11 @@ pub struct Frame {
     pub t_s: f64,
     /// Per vehicle, in scenario order.
     pub vehicles: Vec<VehicleFrame>,
+    /// When set-points are flown, per vehicle the one in force: (speed [m/s], depth [m],
+    /// pitch [rad], heading [rad], yaw rate [rad/s]), NaN for the one of each pair not used;
+    /// empty otherwise. Kept beside the vehicles, not in them, so that runs without set-points
+    /// pay nothing per vehicle-frame.
+    pub setpoints: Vec<[f64; 5]>,
 }
 
 /// Lets code take frames owned or shared (`&[Frame]` or `&[Arc<Frame>]`) alike.
@@ -359,7 +361,7 @@ impl World {
                 max_pitch_rad: d.max_pitch_deg.to_radians(),
                 max_rate_radps: d.max_rate_dps.to_radians(),
             },
-            frame: Frame { step: 0, t_s: 0.0, vehicles },
+            frame: Frame { step: 0, t_s: 0.0, vehicles, setpoints: Vec::new() },
             events: Vec::new(),
             stats: vec![VehicleStats::default(); n],
             trig: Vec::new(),
@@ -658,13 +660,16 @@ impl World {
     fn apply_outside(&mut self) {
         let (step, t_s) = (self.frame.step, self.frame.t_s);
         let Controller::Outside(out) = &mut self.controller else { return };
-        let flies = out.flies_setpoints();
         for (vehicle, (vf, plant)) in self.frame.vehicles.iter_mut().zip(&self.plants).enumerate() {
             let wanted = out.wanted(vehicle, plant, &vf.state, t_s);
             apply_command(vf, &plant.model, wanted, &mut self.events, step, t_s, vehicle);
-            if flies {
-                vf.setpoint = out.setpoint(vehicle, t_s).map(|sp| setpoint_columns(&sp));
-            }
+        }
+        if out.flies_setpoints() {
+            self.frame.setpoints.clear();
+            let n = self.frame.vehicles.len();
+            self.frame.setpoints.extend((0..n).map(|i| {
+                out.setpoint(i, t_s).map_or([f64::NAN; 5], |sp| setpoint_columns(&sp))
+            }));
         }
     }
 

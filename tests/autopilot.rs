@@ -1,9 +1,9 @@
 //! Step responses of the autopilot on the 6-DOF REMUS 100 (dt = 0.01 s, the commands through
 //! `VehicleModel::saturate` as the world applies them). Figures: `docs/autopilot.md`.
 
-use super::*;
-use crate::sim::model::{PlantKind, VehicleModel, VehicleParams};
 use nalgebra::Vector6;
+use shoal::sim::control::autopilot::*;
+use shoal::sim::model::{Actuators, Plant, PlantKind, VehicleModel, VehicleParams, VehicleState};
 
 const DT: f64 = 0.01;
 
