@@ -38,6 +38,7 @@ fn end(trajectory: Vec<u8>, n_frames: u64) -> RunEnd<'static> {
         events_dropped: 0,
         n_frames,
         trajectory,
+        commands_json: None,
     }
 }
 

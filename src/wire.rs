@@ -670,6 +670,23 @@ pub struct SessionInfo {
     pub summary: Option<Summary>,
     /// Links.
     pub links: SessionLinks,
+    /// Under external control (`control.kind = "external"`): the controller link. Absent
+    /// otherwise, and for an ended session read back from the store.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control: Option<ControlInfo>,
+}
+
+/// A session's external-controller link (`GET /api/v1/sessions/{id}/control`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct ControlInfo {
+    /// A controller is connected.
+    pub attached: bool,
+    /// The session waits for a command.
+    pub waiting: bool,
+    /// The step the command is due for, while it waits.
+    pub step: Option<u64>,
+    /// The session replays a stored command log (a rerun): no controller attaches.
+    pub replay: bool,
 }
 
 /// How much of a session its REST view shows.
@@ -718,6 +735,12 @@ impl SessionInfo {
                 rerun: format!("{base}/rerun"),
                 self_: base,
             },
+            control: v.control.map(|c| ControlInfo {
+                attached: c.attached,
+                waiting: c.waiting,
+                step: c.step,
+                replay: c.replay,
+            }),
         }
     }
 }

@@ -755,10 +755,23 @@ fn serialize_outside_the_edges(tree: &Tree) -> Vec<String> {
 /// only (the registry, a session's flags, the scheduler), never the store. Every other engine
 /// call in `server/` must be inside `blocking(…)` or `spawn_blocking(…)`.
 const ENGINE_CALLS_WITHOUT_STORE: &[&str] = &[
-    "clone", "get", "list", "sweep", "sweeps", "stats", "config", "metrics", "is_ready", "pause",
+    "clone",
+    "get",
+    "list",
+    "sweep",
+    "sweeps",
+    "stats",
+    "config",
+    "metrics",
+    "is_ready",
+    "pause",
     "resume",
     // `Engine::start`: an engine without a store (no data dir), so nothing to write.
     "start",
+    // External controllers: flags and the world under the session's lock (`engine/control.rs`).
+    "attach_controller",
+    "pending_observation",
+    "supply_command",
 ];
 
 /// Where a call runs, from the code around it.

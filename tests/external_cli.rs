@@ -198,7 +198,8 @@ send(ok(msg))
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(summary(&out)["status"], "completed");
     assert!(String::from_utf8_lossy(&out.stderr).contains("controller: a line on stderr"));
-    let errors: Vec<Value> = seen(dir.path()).into_iter().filter(|m| m["type"] == "error").collect();
+    let errors: Vec<Value> =
+        seen(dir.path()).into_iter().filter(|m| m["type"] == "error").collect();
     let paths: Vec<&str> = errors.iter().map(|e| e["path"].as_str().unwrap()).collect();
     assert_eq!(
         paths,
@@ -315,8 +316,7 @@ fn the_leader_follower_example_holds_the_realistic_formation() {
     let col = |name: &str| header.iter().position(|c| *c == name).unwrap();
     let (r, sp) = (col("range_error_m"), col("sp_speed_mps"));
     assert!(header.contains(&"sp_heading_rad") && header.contains(&"leader_x_m"));
-    let last: Vec<Vec<&str>> =
-        text.lines().rev().take(4).map(|l| l.split(',').collect()).collect();
+    let last: Vec<Vec<&str>> = text.lines().rev().take(4).map(|l| l.split(',').collect()).collect();
     for row in &last {
         let range_error: f64 = row[r].parse().unwrap();
         assert!(range_error.abs() < 5.0, "final range error {range_error} m");

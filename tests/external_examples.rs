@@ -76,7 +76,10 @@ async fn the_leader_follower_over_the_websocket_gives_the_cli_run_byte_for_byte(
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let end: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(end["status"], "completed", "{end}");
-    eprintln!("remus-realistic-external (300 s) over the WebSocket: {:.2} s of wall time", wall.as_secs_f64());
+    eprintln!(
+        "remus-realistic-external (300 s) over the WebSocket: {:.2} s of wall time",
+        wall.as_secs_f64()
+    );
 
     // The session is completed once the controller has seen `end`; its CSV is the CLI's.
     let deadline = Instant::now() + Duration::from_secs(30);

@@ -1,12 +1,14 @@
 // Shoal dashboard: talks only to the public REST + WebSocket API (api/README.md).
 // app.js wires the page; run.js holds a run's series, charts.js the uPlot charts (Figs. 2–4,
-// V₂, clearance, actuators), view3d.js the three.js view (Fig. 1), sweeps.js the sweep view.
+// V₂, clearance, actuators), view3d.js the three.js view (Fig. 1), sweeps.js the sweep view,
+// control.js the external controller's status and log.
 import { Run, loadRun } from './run.js';
 import { ChartSet, buildLayout, colour, composeCanvas, downloadCanvas } from './charts.js';
 import { createView, ned } from './view3d.js';
 import { initSweeps } from './sweeps.js';
 import { showProblem as renderProblem } from './problem.js';
 import { sessionEnded } from './status.js';
+import { ControllerLog, controlStatus, controlUrl, isExternal } from './control.js';
 
 const API = '/api/v1';
 
@@ -20,6 +22,9 @@ const el = {
   cmpA: $('cmp-a'), cmpB: $('cmp-b'), compare: $('compare'), compareExit: $('compare-exit'),
   charts: $('charts'), chartLegend: $('chart-legend'), token: $('token'),
   tabLive: $('tab-live'), tabSweeps: $('tab-sweeps'), livePanel: $('live-panel'), sweepsPanel: $('sweeps-panel'),
+  controlStatus: $('control-status'), controlText: $('control-text'), controlAttach: $('control-attach'),
+  controlUrl: $('control-url'), controlCopy: $('control-copy'),
+  ctlPanel: $('ctl-panel'), ctlLog: $('ctl-log'), ctlCount: $('ctl-count'),
 };
 
 // ---------------------------------------------------------------- REST helpers
@@ -153,13 +158,23 @@ const state = {
   ws: null, id: null, hello: null, frames: 0, lastFrame: null, ended: false, dirty: false,
   status: null, summary: null, mode: 'live', run: null, runs: [], scenarios: new Map(),
   rtf: null, pace: [],
+  // External control: whether the session is under it, its link as last polled
+  // (`control` of GET /sessions/{id}), and what the status line says.
+  external: false, control: null, controlText: '',
   // Main-thread time spent by the page (ms): frame handling, chart redraws, 3D renders.
   perf: { frames: 0, frameMs: 0, draws: 0, drawMs: 0, drawMax: 0, renders: 0, renderMs: 0 },
 };
 let charts = new ChartSet(el.charts, [new Run({ name: '', n: 0 })], { live: true });
+const ctlLog = new ControllerLog({ panel: el.ctlPanel, list: el.ctlLog, count: el.ctlCount, max: 200 });
 window.__shoal = {
   state, view, charts: () => charts, chartDefs: () => charts.defs, runs: () => state.runs,
 };
+Object.defineProperties(window.__shoal, {
+  /** The Controller log's entries, newest first (at most 200). */
+  controllerLog: { get: () => ctlLog.entries },
+  /** The control status line's text ('' when none is shown). */
+  controlStatus: { get: () => state.controlText },
+});
 
 // ---------------------------------------------------------------- tabs: live view, sweeps
 
@@ -304,6 +319,66 @@ async function scenarioOf(id) {
   return doc;
 }
 
+// ---------------------------------------------------------------- external control
+
+/** Shows the controller link's status of the watched session (`info`: its REST view). */
+function showControl(info) {
+  const st = info && info.id === state.id ? controlStatus(info) : null;
+  state.control = info?.control ?? null;
+  // A session under external control whose REST view lacks `control` (an older server).
+  const fallback = !st && info && state.external && !sessionEnded(info.status) && !info.control
+    ? { text: 'external controller', needsUrl: true } : null;
+  const shown = st ?? fallback;
+  state.controlText = shown?.text ?? '';
+  el.controlStatus.hidden = !shown;
+  el.controlText.textContent = shown?.text ?? '';
+  el.controlAttach.hidden = !shown?.needsUrl;
+  if (shown?.needsUrl) {
+    el.controlUrl.textContent = controlUrl(info.id);
+    // With `serve --auth-tokens` the controller authenticates as any client does.
+    el.controlUrl.title = token ? 'send your token as Authorization: Bearer …' : '';
+  }
+  updateSessionRow(info);
+}
+
+let controlTimer = null;
+
+/** Polls the watched session's REST view for its controller link while it runs, every 2 s
+ *  (as the sweeps list is polled). */
+function watchControl(id) {
+  clearInterval(controlTimer);
+  controlTimer = null;
+  if (!state.external) return;
+  const tick = async () => {
+    if (state.id !== id || state.ended) { clearInterval(controlTimer); controlTimer = null; return; }
+    const r = await api(`/sessions/${id}`);
+    if (!r.ok || state.id !== id || state.ended) return;
+    showControl(r.body);
+    if (sessionEnded(r.body.status)) { clearInterval(controlTimer); controlTimer = null; }
+  };
+  tick();
+  controlTimer = setInterval(tick, 2000);
+}
+
+function stopControl() {
+  clearInterval(controlTimer);
+  controlTimer = null;
+  showControl(null);
+}
+
+el.controlCopy.addEventListener('click', async () => {
+  const text = el.controlUrl.textContent;
+  try {
+    await navigator.clipboard.writeText(text);
+    el.controlCopy.textContent = 'Copied';
+  } catch {
+    // No clipboard (an insecure context): select the URL for Ctrl+C.
+    getSelection().selectAllChildren(el.controlUrl);
+    el.controlCopy.textContent = 'Selected';
+  }
+  setTimeout(() => { el.controlCopy.textContent = 'Copy'; }, 1500);
+});
+
 function closeStream() {
   if (state.ws) { state.ws.onclose = null; state.ws.onmessage = null; state.ws.close(); state.ws = null; }
 }
@@ -313,8 +388,10 @@ async function openStream(id, scenario) {
   leaveCompareUi();
   Object.assign(state, {
     id, hello: null, frames: 0, lastFrame: null, ended: false, status: 'connecting', summary: null,
-    run: null, runs: [], rtf: null, pace: [], mode: 'live',
+    run: null, runs: [], rtf: null, pace: [], mode: 'live', external: isExternal(scenario),
   });
+  stopControl();
+  ctlLog.clear(state.external);
   const every = Math.max(1, Math.floor(Number(el.every.value) || 1));
   const url = await streamUrl(id, `every=${every}`);
   if (state.id !== id || state.ws) return; // another stream was opened meanwhile
@@ -342,6 +419,8 @@ async function openStream(id, scenario) {
         setCharts([run], true);
         setControls(live);
         setStatus(`Streaming ${msg.scenario} (${id.slice(0, 8)})`);
+        updateProgress(); // an external session may wait for its controller before any frame
+        if (live) watchControl(id);
         break;
       }
       case 'frame': {
@@ -357,6 +436,9 @@ async function openStream(id, scenario) {
         state.perf.frameMs += performance.now() - t0;
         break;
       }
+      case 'event':
+        ctlLog.push(msg); // controller_log, command_held (drawn from loop())
+        break;
       case 'gap':
         setStatus(`Skipped ${msg.skipped_frames} frames (the page fell behind)`);
         break;
@@ -371,6 +453,7 @@ async function openStream(id, scenario) {
         state.run?.finish();
         if (el.follow.checked) view.fitAll(); // the whole run, as in the paper's Fig. 1
         setControls(false);
+        stopControl();
         setStatus(`Session ${id.slice(0, 8)} ${state.status}`);
         state.dirty = true;
         state.forceDraw = true;
@@ -389,7 +472,7 @@ async function openStream(id, scenario) {
     }
   };
   ws.onclose = () => {
-    if (!state.ended) { setStatus('Stream closed'); setControls(false); }
+    if (!state.ended) { setStatus('Stream closed'); setControls(false); stopControl(); }
   };
 }
 
@@ -405,6 +488,7 @@ function loop() {
     p.drawMs += dt;
     p.drawMax = Math.max(p.drawMax, dt);
   }
+  ctlLog.render(!!state.ended);
   t0 = performance.now();
   if (view.render()) {
     p.renders++;
@@ -423,6 +507,8 @@ function leaveCompareUi() {
 async function compare(idA, idB) {
   if (!idA || !idB) { setStatus('Compare: pick two finished runs'); return; }
   closeStream();
+  stopControl();
+  ctlLog.clear();
   setControls(false);
   el.compare.disabled = true;
   setStatus('Loading the two runs…');
@@ -491,6 +577,7 @@ async function refreshSessions() {
   el.sessions.replaceChildren();
   for (const s of list.slice(0, 20)) {
     const li = document.createElement('li');
+    li.dataset.id = s.id;
     const st = document.createElement('span');
     st.className = 'st';
     st.textContent = s.status;
@@ -510,12 +597,31 @@ async function refreshSessions() {
     csv.setAttribute('aria-label', `CSV of ${s.scenario} session ${s.id.slice(0, 8)}`);
     li.append(st, name, open, csv);
     el.sessions.append(li);
+    updateSessionRow(s);
   }
   if (!list.length) {
     const li = document.createElement('li');
     li.textContent = 'No sessions yet.';
     el.sessions.append(li);
   }
+}
+
+/** The controller link's status on a session's line of the list (from its REST view). */
+function updateSessionRow(info) {
+  if (!info) return;
+  const li = [...el.sessions.children].find((x) => x.dataset.id === info.id);
+  if (!li) return;
+  const st = controlStatus(info);
+  let line = li.querySelector('.ctl');
+  if (!st) { line?.remove(); return; }
+  if (!line) {
+    line = document.createElement('span');
+    line.className = 'ctl';
+    li.append(line);
+  }
+  line.textContent = st.text;
+  line.title = st.needsUrl ? `${st.text}: ${controlUrl(info.id)}` : st.text;
+  if (!sessionEnded(info.status)) li.querySelector('.st').textContent = info.status;
 }
 
 // ---------------------------------------------------------------- actions

@@ -29,7 +29,6 @@ pub struct Cli {
 }
 
 #[derive(Subcommand)]
-#[expect(clippy::large_enum_variant, reason = "parsed once at start-up; boxing buys nothing")]
 pub enum Command {
     /// Run one scenario to its end and print the summary as JSON on stdout.
     Run(run::RunArgs),

@@ -1,14 +1,14 @@
 //! `shoal run`: one scenario to its end, no server; the summary as JSON on stdout, the
 //! trajectory in `--out`.
 
+use super::controller::ChildController;
 use super::documents::named_preset;
 use super::{EXIT_RUN_FAILED, OutFormat, print_stdout, read_document};
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use super::controller::ChildController;
 use shoal::run::{Commander, Replay, run_scenario, run_scenario_with};
-use shoal::wire::control::{command_log_jsonl, parse_command_log};
 use shoal::sim::scenario::{Limits, Scenario, parse_scenario};
+use shoal::wire::control::{command_log_jsonl, parse_command_log};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;

@@ -1,13 +1,13 @@
 //! `shoal sweep`: every variant of a sweep document, no server; one row per variant in
 //! `--out`, the statistics as JSON on stdout.
 
+use super::controller::ChildController;
 use super::{EXIT_BAD_INPUT, OutFormat, print_stdout, read_document};
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
+use shoal::run::Commander;
 use shoal::sim::scenario::Limits;
 use shoal::sim::sweep::{Sweep, VariantOutcome, aggregate, parse_sweep};
-use super::controller::ChildController;
-use shoal::run::Commander;
 use shoal::sweep_run::{CommanderFactory, run_sweep_with};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -75,7 +75,8 @@ fn run_all(
             .map(|c| Box::new(c) as Box<dyn Commander>)
             .map_err(|e| e.to_string())
     };
-    let commanders: Option<CommanderFactory<'_>> = controller.map(|_| &make as CommanderFactory<'_>);
+    let commanders: Option<CommanderFactory<'_>> =
+        controller.map(|_| &make as CommanderFactory<'_>);
     let format = OutFormat::of(out)?.unwrap_or(OutFormat::Csv);
     let mut writer = match out {
         Some(path) => Some(std::io::BufWriter::new(
@@ -103,27 +104,34 @@ fn run_all(
     let mut rows = Vec::with_capacity(sweep.total().min(1 << 20) as usize);
     let mut write_error = None;
     let stop = AtomicBool::new(false);
-    run_sweep_with(sweep, limits, workers, &stop, |row| {
-        if let Some(w) = writer.as_mut() {
-            let line = match format {
-                OutFormat::Csv => sweep.csv_row(&row),
-                OutFormat::Json => {
-                    let sep = if row.variant + 1 < sweep.total() { ",\n" } else { "\n" };
-                    let named = serde_json::to_string(&shoal::wire::SweepRow::new(sweep, &row));
-                    format!("{}{sep}", named.unwrap_or_default())
+    run_sweep_with(
+        sweep,
+        limits,
+        workers,
+        &stop,
+        |row| {
+            if let Some(w) = writer.as_mut() {
+                let line = match format {
+                    OutFormat::Csv => sweep.csv_row(&row),
+                    OutFormat::Json => {
+                        let sep = if row.variant + 1 < sweep.total() { ",\n" } else { "\n" };
+                        let named = serde_json::to_string(&shoal::wire::SweepRow::new(sweep, &row));
+                        format!("{}{sep}", named.unwrap_or_default())
+                    }
+                };
+                if let Err(e) = w.write_all(line.as_bytes()) {
+                    write_error.get_or_insert(e);
+                    stop.store(true, Ordering::Relaxed);
                 }
-            };
-            if let Err(e) = w.write_all(line.as_bytes()) {
-                write_error.get_or_insert(e);
-                stop.store(true, Ordering::Relaxed);
             }
-        }
-        if let Some(b) = &bar {
-            b.inc(1);
-        }
-        // Only the metrics are kept for the statistics (not the values or reasons).
-        rows.push(VariantOutcome { values: Vec::new(), reason: None, ..row });
-    }, commanders);
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
+            // Only the metrics are kept for the statistics (not the values or reasons).
+            rows.push(VariantOutcome { values: Vec::new(), reason: None, ..row });
+        },
+        commanders,
+    );
     let wall_s = started.elapsed().as_secs_f64();
     if let Some(b) = bar {
         b.finish_and_clear();

@@ -220,6 +220,14 @@ impl Executor for Broker {
         // Nothing queues here: the work stream is the queue.
         ExecutorStats::default()
     }
+
+    fn command_taken(&self, _session: &Arc<Session>) {
+        // Never called: no controller attaches on an API node (`relays_controllers`).
+    }
+
+    fn relays_controllers(&self) -> bool {
+        false
+    }
 }
 
 /// Publishes variants `ks` of `job`, `PUBLISH_WINDOW` acks in flight at a time, with message

@@ -392,6 +392,7 @@ impl Worker {
                     events_dropped: 0,
                     n_frames: 0,
                     trajectory: crate::store::codec::encode(&[] as &[crate::sim::world::Frame]),
+                    commands_json: None,
                 },
             )
         })

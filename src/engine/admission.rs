@@ -4,6 +4,7 @@
 //! step below, the last four under the admission lock.
 
 use super::budget::{MemoryShare, Reservation};
+use super::control::Replay;
 use super::errors::SubmitError;
 use super::executor::{Executor, Start};
 use super::log::{EndInfo, Entry, Pending};
@@ -11,7 +12,7 @@ use super::registry::Registry;
 use super::session::{Identity, Session, SessionFacts};
 use crate::lifecycle::{SessionStatus, unix_s};
 use crate::sim::scenario::{Scenario, ScenarioError};
-use crate::sim::world::{Frame, VehicleFrame, World};
+use crate::sim::world::{CommandRecord, Frame, VehicleFrame, World};
 use crate::store::NewSession;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -76,7 +77,20 @@ impl Registry {
         share: MemoryShare,
         executor: &dyn Executor,
     ) -> Result<Arc<Session>, SubmitError> {
-        let built = self.build(identity)?;
+        self.admit_replaying(identity, admission, share, executor, None)
+    }
+
+    /// [`Self::admit`], a session under external control fed `replay` (a stored command log)
+    /// in place of a controller.
+    pub fn admit_replaying(
+        &self,
+        identity: Identity,
+        admission: Admission,
+        share: MemoryShare,
+        executor: &dyn Executor,
+        replay: Option<Arc<[CommandRecord]>>,
+    ) -> Result<Arc<Session>, SubmitError> {
+        let built = self.build(identity, replay)?;
         let mut budget = self.budget.lock();
         self.make_room(&mut budget, &built.session, admission, share, executor)?;
         self.write_through(&built.session, admission)?;
@@ -87,7 +101,11 @@ impl Registry {
 
     /// Validates the scenario, builds its world (recording frame 0) and checks the size its log
     /// will reach.
-    fn build(&self, identity: Identity) -> Result<Built, SubmitError> {
+    fn build(
+        &self,
+        identity: Identity,
+        replay: Option<Arc<[CommandRecord]>>,
+    ) -> Result<Built, SubmitError> {
         let invalid = |e| {
             self.metrics.rejected_invalid.fetch_add(1, Ordering::Relaxed);
             SubmitError::Invalid(e)
@@ -107,10 +125,27 @@ impl Registry {
             realtime_factor: scenario.realtime_factor,
             reserved_bytes,
         };
-        let mut first = vec![Pending::Frame(world.frame().clone())];
-        first.extend(world.events().iter().cloned().map(Pending::Event));
+        // Under external control frame 0 carries the first command: it is recorded once the
+        // command is taken (`control.rs`), with the events of step 0.
+        let awaiting = world.awaiting_command();
+        let step0_events = world.events().to_vec();
         let max_events = self.config.max_events_per_session;
         let session = Arc::new(Session::new(identity, facts, world, max_events));
+        let mut first = Vec::new();
+        let mut inner = session.lock();
+        match inner.control.as_mut() {
+            Some(c) if awaiting => {
+                c.chunk.step_events = step0_events;
+                c.chunk.replay = replay.map(|records| Replay { records, next: 0 });
+            }
+            _ => {
+                if let Some(world) = &inner.world {
+                    first.push(Pending::Frame(world.frame().clone()));
+                }
+                first.extend(step0_events.into_iter().map(Pending::Event));
+            }
+        }
+        drop(inner);
         Ok(Built { session, first })
     }
 

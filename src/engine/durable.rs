@@ -92,6 +92,7 @@ impl RunRecord<'_> {
             events_dropped: self.log.events_dropped(),
             n_frames: frames.len() as u64,
             trajectory: codec::encode(&frames),
+            commands_json: Session::commands_json(self.inner),
         };
         store.finish(&self.session.id, &end)
     }

@@ -98,4 +98,11 @@ pub(crate) trait Executor: Send + Sync + std::fmt::Debug {
 
     /// The queues now.
     fn stats(&self) -> ExecutorStats;
+
+    /// A waiting session's command was taken (`Engine::supply_command`): step it on. Never
+    /// blocks.
+    fn command_taken(&self, session: &Arc<Session>);
+
+    /// Whether controllers attach to sessions here (the local pool; not a cluster's broker).
+    fn relays_controllers(&self) -> bool;
 }

@@ -20,6 +20,7 @@
 mod admission;
 mod budget;
 mod config;
+mod control;
 mod durable;
 mod errors;
 mod executor;
@@ -37,6 +38,7 @@ pub(crate) use admission::Admission;
 pub use admission::estimate_log_bytes;
 pub use budget::MemoryShare;
 pub use config::EngineConfig;
+pub use control::{AttachError, ControlView};
 pub use errors::{ControlError, RerunError, SubmitError, SweepError, mib};
 pub(crate) use executor::{Executor, ExecutorStats, Start, StoredRunning};
 pub(crate) use log::Pending;
@@ -164,12 +166,37 @@ impl Engine {
     /// result that of an uninterrupted run), within `share` of the memory budget. Its old log
     /// is dropped; streams opened from now on see the new run.
     pub fn rerun(&self, id: &Uuid, share: MemoryShare) -> Result<Arc<Session>, RerunError> {
+        self.rerun_replaying(id, share, true)
+    }
+
+    /// [`Self::rerun`]; a session under external control replays its stored command log if
+    /// `replay` (and it has one), else waits for a new controller. Blocking I/O.
+    pub fn rerun_replaying(
+        &self,
+        id: &Uuid,
+        share: MemoryShare,
+        replay: bool,
+    ) -> Result<Arc<Session>, RerunError> {
         let old = self.get(id).ok_or(RerunError::Control(ControlError::NotFound))?;
         if !old.status().is_final() {
             return Err(RerunError::Control(ControlError::NotEnded));
         }
+        let external = matches!(old.scenario.control, crate::sim::control::Control::External(_));
+        let log = match external && replay {
+            true => self.commands(&old).map_err(|e| {
+                tracing::warn!(session = %id, "could not load the command log: {e}");
+                RerunError::Control(ControlError::Storage)
+            })?,
+            false => None,
+        };
         self.registry
-            .admit(old.identity(), Admission::Rerun, share, self.executor.as_ref())
+            .admit_replaying(
+                old.identity(),
+                Admission::Rerun,
+                share,
+                self.executor.as_ref(),
+                log.map(Into::into),
+            )
             .map_err(RerunError::Submit)
     }
 

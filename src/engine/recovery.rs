@@ -113,6 +113,7 @@ fn store_failure(store: &dyn RunStore, s: &StoredSession, reason: &str) {
         events_dropped: 0,
         n_frames: 0,
         trajectory: codec::encode(&[] as &[crate::sim::world::Frame]),
+        commands_json: None,
     };
     if let Err(e) = store.finish(&s.id, &end) {
         // Still queued in the store: the next start fails it again.

@@ -1,5 +1,6 @@
 //! One session: its scenario, its world between chunks, its status and its frame log.
 
+use super::control::{ControlPort, ControlState, ControlView};
 use super::durable::{Durable, RETRY_EVERY, RunRecord};
 use super::errors::ControlError;
 use super::log::{EndInfo, FrameLog};
@@ -54,6 +55,8 @@ pub(crate) struct Inner {
     pub progress_written: Option<Instant>,
     /// An end the durable store could not take yet (see [`UnwrittenEnd`]).
     pub unwritten_end: Option<UnwrittenEnd>,
+    /// Under external control: the controller link's state (`control.rs`).
+    pub control: Option<ControlState>,
 }
 
 impl Inner {
@@ -104,6 +107,8 @@ pub struct Session {
     pub(crate) stored_frames: u64,
     /// Memory counted against the engine's budget for this session's log [bytes].
     pub(crate) reserved: AtomicUsize,
+    /// Under external control: how the controller's connection is woken.
+    pub(crate) control: Option<ControlPort>,
 }
 
 /// A consistent snapshot of a session for the REST API.
@@ -133,6 +138,8 @@ pub struct SessionView {
     pub reason: Option<String>,
     /// The summary, once the session has ended.
     pub summary: Option<Summary>,
+    /// Under external control: the controller link.
+    pub control: Option<ControlView>,
 }
 
 /// What a session is from its admission on: who submitted what, when, under which id.
@@ -179,6 +186,7 @@ impl Session {
     ) -> Self {
         let Identity { id, seq, created, scenario, document, owner } = identity;
         let reserved = facts.reserved_bytes;
+        let external = world.external().is_some();
         Self {
             id,
             seq,
@@ -204,10 +212,12 @@ impl Session {
                 summary: None,
                 progress_written: None,
                 unwritten_end: None,
+                control: external.then(|| ControlState::new(None)),
             }),
             log: RwLock::new(Some(Arc::new(FrameLog::new(max_events)))),
             stored_frames: 0,
             reserved: AtomicUsize::new(reserved),
+            control: external.then(ControlPort::new),
         }
     }
 
@@ -245,10 +255,12 @@ impl Session {
                 summary: end.summary,
                 progress_written: None,
                 unwritten_end: None,
+                control: None,
             }),
             log: RwLock::new(None),
             stored_frames: n_frames,
             reserved: AtomicUsize::new(0),
+            control: None,
         }
     }
 
@@ -308,6 +320,7 @@ impl Session {
             wall_s,
             reason,
             summary: inner.summary.clone(),
+            control: Self::control_view(&inner),
         }
     }
 
@@ -347,6 +360,14 @@ impl Session {
             return false;
         }
         let was_queued = inner.status == SessionStatus::Queued;
+        if let Inner { control: Some(c), world, .. } = &mut *inner {
+            c.keep_log(world.as_ref());
+            c.awaiting = None;
+        }
+        if let Some(port) = &self.control {
+            port.next_wait();
+            port.notify();
+        }
         inner.world = None;
         let now = (SystemTime::now(), Instant::now());
         inner.finished = Some(now);

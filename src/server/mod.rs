@@ -12,6 +12,7 @@
 
 mod admission;
 pub mod auth;
+mod control;
 mod error;
 mod extract;
 mod head;
@@ -201,6 +202,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/sessions/{id}/pause", post(sessions::pause_session))
         .route("/api/v1/sessions/{id}/resume", post(sessions::resume_session))
         .route("/api/v1/sessions/{id}/trajectory", get(trajectory::get_trajectory))
+        .route("/api/v1/sessions/{id}/commands", get(control::get_commands))
         .route("/api/v1/sweeps", post(sweeps::create_sweep).get(sweeps::list_sweeps))
         .route("/api/v1/sweeps/{id}", get(sweeps::get_sweep).delete(sweeps::delete_sweep))
         .route("/api/v1/sweeps/{id}/results", get(sweeps::get_results))
@@ -223,6 +225,7 @@ pub fn app(state: AppState) -> Router {
         .layer(timeout);
     let streams = Router::new()
         .route("/api/v1/sessions/{id}/stream", get(ws::stream))
+        .route("/api/v1/sessions/{id}/control", get(control::control))
         .route_layer(require_stream);
     let dashboard = Router::new()
         .route("/", get(static_files::index))

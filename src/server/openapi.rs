@@ -2,7 +2,7 @@
 //! document, committed; `tests/service.rs` fails when they differ (regenerate with
 //! `UPDATE_OPENAPI=1 cargo test --test service`).
 
-use super::{auth, ops, scenarios, sessions, sweeps, trajectory, ws};
+use super::{auth, control, ops, scenarios, sessions, sweeps, trajectory, ws};
 use crate::wire;
 use utoipa::OpenApi;
 
@@ -29,6 +29,8 @@ use utoipa::OpenApi;
         sessions::delete_session,
         trajectory::get_trajectory,
         ws::stream,
+        control::control,
+        control::get_commands,
         sweeps::create_sweep,
         sweeps::list_sweeps,
         sweeps::get_sweep,
@@ -49,6 +51,7 @@ use utoipa::OpenApi;
     components(schemas(
         wire::SessionStatus,
         wire::SessionInfo,
+        wire::ControlInfo,
         wire::SessionPage,
         wire::Progress,
         wire::SessionLinks,

@@ -196,11 +196,25 @@ pub async fn cancel_session(
     Ok(Json(info(&session, Detail::Full)))
 }
 
+/// The optional body of a rerun.
+#[derive(Debug, Default, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RerunOptions {
+    /// Under external control: replay the session's stored command log (default true; no
+    /// controller needed), or wait for a new controller (false).
+    #[serde(default)]
+    pub replay: Option<bool>,
+}
+
 /// Run an ended session again from the start, under the same id (the same scenario gives the
-/// same run: use it for a session `interrupted` by a server stop).
+/// same run: use it for a session `interrupted` by a server stop). A session under external
+/// control replays its command log unless the body says `{"replay": false}`.
 #[utoipa::path(post, path = "/api/v1/sessions/{id}/rerun", tag = "sessions",
     params(("id" = String, Path, description = "Session id (UUID)")),
+    request_body(content = Option<RerunOptions>, content_type = "application/json",
+        description = "Optional. `{\"replay\": false}`: an external-control session waits for a new controller instead of replaying its command log."),
     responses(
+        (status = 400, description = "The body is not a rerun's options", body = Problem, content_type = "application/problem+json"),
         (status = 200, description = "The session, queued again", body = SessionInfo),
         (status = 404, description = "No such session", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "Not ended yet", body = Problem, content_type = "application/problem+json"),
@@ -215,7 +229,15 @@ pub async fn rerun_session(
     State(state): State<AppState>,
     caller: Caller,
     SessionId(id): SessionId,
+    Body(body): Body,
 ) -> Result<Json<SessionInfo>, ApiError> {
+    let options: RerunOptions = if body.iter().all(u8::is_ascii_whitespace) {
+        RerunOptions::default()
+    } else {
+        serde_json::from_slice(&body)
+            .map_err(|e| ApiError::BadRequest(format!("the rerun's options: {e}")))?
+    };
+    let replay = options.replay.unwrap_or(true);
     let old = find(&state, &caller, &id).await?;
     check_scenario_limits(&caller, &old.scenario)?;
     let share = memory_share(&state.engine, &caller);
@@ -228,7 +250,7 @@ pub async fn rerun_session(
         if old.status().is_final() {
             check_session_limits(&engine, &caller)?;
         }
-        engine.rerun(&id, share).map_err(|e| ApiError::rerun(e, &id.to_string()))
+        engine.rerun_replaying(&id, share, replay).map_err(|e| ApiError::rerun(e, &id.to_string()))
     })
     .await??;
     Ok(Json(info(&session, Detail::Brief)))

@@ -48,7 +48,7 @@ pub const WRITE_BUFFER_BYTES: usize = 64 << 10;
 /// Hard cap of the WebSocket write buffer [bytes]: above the largest message the server sends
 /// (a JSON frame of 256 vehicles) plus [`WRITE_BUFFER_BYTES`]; never reached, since the writer
 /// waits for the socket before it adds a message to a full buffer.
-const MAX_WRITE_BUFFER_BYTES: usize = 8 << 20;
+pub(super) const MAX_WRITE_BUFFER_BYTES: usize = 8 << 20;
 /// The WebSocket read buffer [bytes] (control messages are a few dozen bytes).
 pub const READ_BUFFER_BYTES: usize = 16 << 10;
 /// Close code for a client that reads nothing (policy violation).

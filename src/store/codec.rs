@@ -166,9 +166,9 @@ pub fn encode<F: AsRef<Frame>>(frames: &[F]) -> Vec<u8> {
             for k in 0..SETPOINT_FIELDS {
                 put_column(
                     &mut raw,
-                    frames.iter().map(|f| {
-                        f.as_ref().setpoints.get(v).map_or(f64::NAN, |s| s[k]).to_bits()
-                    }),
+                    frames
+                        .iter()
+                        .map(|f| f.as_ref().setpoints.get(v).map_or(f64::NAN, |s| s[k]).to_bits()),
                 );
             }
         }
@@ -235,7 +235,7 @@ pub fn decode(blob: &[u8], max_raw_bytes: usize) -> Result<Vec<Frame>, CodecErro
             return Err(CodecError::Format("unknown section after the vehicles"));
         }
         input = &input[8..];
-        for v in 0..n_vehicles {
+        for _ in 0..n_vehicles {
             let mut rows = vec![[0.0; SETPOINT_FIELDS]; n_frames];
             for k in 0..SETPOINT_FIELDS {
                 for (row, w) in rows.iter_mut().zip(get_column(&mut input, n_frames)?) {

@@ -242,6 +242,9 @@ pub struct RunEnd<'a> {
     pub n_frames: u64,
     /// The recorded frames, as [`codec::encode`] writes them.
     pub trajectory: Vec<u8>,
+    /// Under external control, the command log ([`records::commands_json`]), written in the
+    /// same transaction.
+    pub commands_json: Option<String>,
 }
 
 /// A stored session without its recorded run (what start-up and listings need).
@@ -364,6 +367,8 @@ pub trait RunStore: Send + Sync + std::fmt::Debug {
     fn load_session(&self, id: &Uuid) -> Result<Option<StoredSession>, StoreError>;
     /// The recorded run of an ended session (`None`: no such session or no run stored).
     fn load_run(&self, id: &Uuid) -> Result<Option<StoredRun>, StoreError>;
+    /// The command log of an ended session under external control (`None`: none stored).
+    fn load_commands(&self, id: &Uuid) -> Result<Option<String>, StoreError>;
     /// Deletes a session and its run.
     fn delete(&self, id: &Uuid) -> Result<(), StoreError>;
     /// Deletes the oldest ended sessions until at most `max_runs` ended sessions and

@@ -71,6 +71,10 @@ CREATE TABLE IF NOT EXISTS store_probe (
     id        BIGINT PRIMARY KEY,
     at_unix_s DOUBLE PRECISION NOT NULL
 );
+CREATE TABLE IF NOT EXISTS session_commands (
+    session_id TEXT PRIMARY KEY REFERENCES sessions(id) ON DELETE CASCADE,
+    body       TEXT NOT NULL
+);
 ";
 
 /// Key of the advisory lock that serialises schema set-up between processes.
@@ -335,6 +339,7 @@ impl RunStore for PgStore {
             end.events_json.clone(),
             end.events_dropped as i64,
         );
+        let commands = end.commands_json.clone();
         self.write(async move {
             let mut tx = pool.begin().await?;
             let updated = sqlx::query(
@@ -370,6 +375,16 @@ impl RunStore for PgStore {
             .bind(run.3)
             .execute(&mut *tx)
             .await?;
+            if let Some(body) = commands {
+                sqlx::query(
+                    "INSERT INTO session_commands (session_id, body) VALUES ($1, $2)
+                     ON CONFLICT (session_id) DO UPDATE SET body = $2",
+                )
+                .bind(&id)
+                .bind(body)
+                .execute(&mut *tx)
+                .await?;
+            }
             tx.commit().await
         })
     }
@@ -380,6 +395,10 @@ impl RunStore for PgStore {
         self.write(async move {
             let mut tx = pool.begin().await?;
             sqlx::query("DELETE FROM runs WHERE session_id = $1")
+                .bind(&id)
+                .execute(&mut *tx)
+                .await?;
+            sqlx::query("DELETE FROM session_commands WHERE session_id = $1")
                 .bind(&id)
                 .execute(&mut *tx)
                 .await?;
@@ -502,6 +521,18 @@ impl RunStore for PgStore {
             events_json,
             events_dropped: dropped as u64,
         }))
+    }
+
+    fn load_commands(&self, id: &Uuid) -> Result<Option<String>, StoreError> {
+        let pool = self.pool.clone();
+        let id = id.to_string();
+        let row: Option<(String,)> = self.run(async move {
+            sqlx::query_as("SELECT body FROM session_commands WHERE session_id = $1")
+                .bind(id)
+                .fetch_optional(&pool)
+                .await
+        })?;
+        Ok(row.map(|(body,)| body))
     }
 
     fn delete(&self, id: &Uuid) -> Result<(), StoreError> {

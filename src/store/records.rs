@@ -9,9 +9,12 @@
 //! the same records (`cluster::codec`).
 
 use super::StoreError;
+use crate::sim::control::{Lateral, Setpoint, VehicleCommand, Vertical};
+use crate::sim::model::Actuators;
 use crate::sim::sweep::{VariantOutcome, VariantStatus};
 use crate::sim::world::{
-    Actuator, Event, EventKind, FinalState, FormationSummary, RateFit, Summary, VehicleSummary,
+    Actuator, CommandRecord, Event, EventKind, FinalState, FormationSummary, RateFit, Summary,
+    VehicleSummary,
 };
 use serde::{Deserialize, Serialize};
 
@@ -510,4 +513,147 @@ mod tests {
         assert_eq!((row.variant, row.status, row.metrics), (2, VariantStatus::Invalid, vec![None]));
         assert!(row_from_json(r#"{"v":9,"variant":0}"#).is_err());
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Command log
+// ---------------------------------------------------------------------------------------------
+
+/// An external-control run's command log as stored (`session_commands.body`): what a replay
+/// feeds back. Floats round-trip exactly (`serde_json`'s `float_roundtrip`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct CommandLogRecord {
+    #[serde(default = "version_1")]
+    v: u32,
+    commands: Vec<CommandRecordRow>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct CommandRecordRow {
+    step: u64,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    held: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    log: Option<String>,
+    vehicles: Vec<VehicleCommandRecord>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+enum VehicleCommandRecord {
+    Actuators {
+        thrust_n: f64,
+        stern_rad: f64,
+        rudder_rad: f64,
+    },
+    Setpoint {
+        speed_mps: f64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        depth_m: Option<f64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pitch_rad: Option<f64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        heading_rad: Option<f64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        yaw_rate_radps: Option<f64>,
+    },
+}
+
+impl From<&VehicleCommand> for VehicleCommandRecord {
+    fn from(c: &VehicleCommand) -> Self {
+        match c {
+            VehicleCommand::Actuators(a) => Self::Actuators {
+                thrust_n: a.thrust_n,
+                stern_rad: a.stern_rad,
+                rudder_rad: a.rudder_rad,
+            },
+            VehicleCommand::Setpoint(sp) => {
+                let (depth_m, pitch_rad) = match sp.vertical {
+                    Vertical::DepthM(d) => (Some(d), None),
+                    Vertical::PitchRad(p) => (None, Some(p)),
+                };
+                let (heading_rad, yaw_rate_radps) = match sp.lateral {
+                    Lateral::HeadingRad(h) => (Some(h), None),
+                    Lateral::YawRateRadps(r) => (None, Some(r)),
+                };
+                Self::Setpoint {
+                    speed_mps: sp.speed_mps,
+                    depth_m,
+                    pitch_rad,
+                    heading_rad,
+                    yaw_rate_radps,
+                }
+            }
+        }
+    }
+}
+
+impl TryFrom<VehicleCommandRecord> for VehicleCommand {
+    type Error = StoreError;
+
+    fn try_from(r: VehicleCommandRecord) -> Result<Self, StoreError> {
+        let corrupt = |what: &str| StoreError::Corrupt(format!("stored command log: {what}"));
+        Ok(match r {
+            VehicleCommandRecord::Actuators { thrust_n, stern_rad, rudder_rad } => {
+                Self::Actuators(Actuators { thrust_n, stern_rad, rudder_rad })
+            }
+            VehicleCommandRecord::Setpoint {
+                speed_mps,
+                depth_m,
+                pitch_rad,
+                heading_rad,
+                yaw_rate_radps,
+            } => {
+                let vertical = match (depth_m, pitch_rad) {
+                    (Some(d), None) => Vertical::DepthM(d),
+                    (None, Some(p)) => Vertical::PitchRad(p),
+                    _ => return Err(corrupt("a set-point needs one of depth_m, pitch_rad")),
+                };
+                let lateral = match (heading_rad, yaw_rate_radps) {
+                    (Some(h), None) => Lateral::HeadingRad(h),
+                    (None, Some(r)) => Lateral::YawRateRadps(r),
+                    _ => {
+                        return Err(corrupt(
+                            "a set-point needs one of heading_rad, yaw_rate_radps",
+                        ));
+                    }
+                };
+                Self::Setpoint(Setpoint { speed_mps, vertical, lateral })
+            }
+        })
+    }
+}
+
+/// A command log as the store keeps it.
+pub fn commands_json(records: &[CommandRecord]) -> String {
+    let commands = records
+        .iter()
+        .map(|r| CommandRecordRow {
+            step: r.step,
+            held: r.held,
+            log: r.log.clone(),
+            vehicles: r.vehicles.iter().map(Into::into).collect(),
+        })
+        .collect();
+    write(&CommandLogRecord { v: FORMAT_VERSION, commands })
+}
+
+/// A stored command log.
+pub fn commands_from_json(text: &str) -> Result<Vec<CommandRecord>, StoreError> {
+    parse::<CommandLogRecord>(text, "command log")?
+        .commands
+        .into_iter()
+        .map(|row| {
+            Ok(CommandRecord {
+                step: row.step,
+                held: row.held,
+                log: row.log,
+                vehicles: row
+                    .vehicles
+                    .into_iter()
+                    .map(VehicleCommand::try_from)
+                    .collect::<Result<_, _>>()?,
+            })
+        })
+        .collect()
 }

@@ -77,6 +77,11 @@ const MIGRATIONS: &[&str] = &[
          id        INTEGER PRIMARY KEY,
          at_unix_s REAL NOT NULL
      );",
+    // 4: the command log of a run under external control (what a rerun replays).
+    "CREATE TABLE session_commands (
+         session_id TEXT PRIMARY KEY REFERENCES sessions(id) ON DELETE CASCADE,
+         body       TEXT NOT NULL
+     );",
 ];
 
 /// Free space [bytes] the store keeps for the ends (status, events, trajectory) of work it has
@@ -415,6 +420,12 @@ impl RunStore for SqliteStore {
                     end.events_dropped as i64
                 ],
             )?;
+            if let Some(body) = &end.commands_json {
+                tx.execute(
+                    "INSERT OR REPLACE INTO session_commands (session_id, body) VALUES (?1, ?2)",
+                    params![id, body],
+                )?;
+            }
             history(tx, &id, end.status, end.step)?;
             Ok(())
         })
@@ -425,6 +436,7 @@ impl RunStore for SqliteStore {
         self.write(|tx| {
             let id = id.to_string();
             tx.execute("DELETE FROM runs WHERE session_id = ?1", params![id])?;
+            tx.execute("DELETE FROM session_commands WHERE session_id = ?1", params![id])?;
             tx.execute(
                 "UPDATE sessions SET status = 'queued', reason = NULL, step = 0,
                      started_unix_s = NULL, finished_unix_s = NULL, wall_s = NULL,
@@ -534,6 +546,17 @@ impl RunStore for SqliteStore {
                         events_dropped: r.get::<_, i64>(2)? as u64,
                     })
                 },
+            )
+            .optional()?)
+    }
+
+    fn load_commands(&self, id: &Uuid) -> Result<Option<String>, StoreError> {
+        Ok(self
+            .conn()
+            .query_row(
+                "SELECT body FROM session_commands WHERE session_id = ?1",
+                params![id.to_string()],
+                |r| r.get(0),
             )
             .optional()?)
     }
@@ -729,6 +752,7 @@ mod tests {
             events_dropped: 0,
             n_frames: 2,
             trajectory: vec![7; bytes],
+            commands_json: None,
         }
     }
 

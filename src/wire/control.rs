@@ -257,7 +257,10 @@ fn vehicle_command(
                 (Some(d), None) => Vertical::DepthM(d),
                 (None, Some(p)) => Vertical::PitchRad(p),
                 (Some(_), Some(_)) => {
-                    return Err(CommandError::new(at("pitch_rad"), "give depth_m or pitch_rad, not both"));
+                    return Err(CommandError::new(
+                        at("pitch_rad"),
+                        "give depth_m or pitch_rad, not both",
+                    ));
                 }
                 (None, None) => {
                     return Err(CommandError::new(at("depth_m"), "give one of depth_m, pitch_rad"));
@@ -356,7 +359,10 @@ pub fn parse_command_log(
         let fail = |e: &dyn std::fmt::Display| format!("line {}: {e}", k + 1);
         let parsed: CommandLine = serde_json::from_str(line).map_err(|e| fail(&e))?;
         if parsed.vehicles.len() != n_vehicles {
-            return Err(fail(&format!("{} vehicles, the scenario has {n_vehicles}", parsed.vehicles.len())));
+            return Err(fail(&format!(
+                "{} vehicles, the scenario has {n_vehicles}",
+                parsed.vehicles.len()
+            )));
         }
         let mut vehicles = Vec::with_capacity(n_vehicles);
         for (i, v) in parsed.vehicles.into_iter().enumerate() {

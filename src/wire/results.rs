@@ -259,7 +259,9 @@ impl From<&world::EventKind> for EventKind {
     fn from(k: &world::EventKind) -> Self {
         use world::EventKind as K;
         match k {
-            K::SaturationStart { actuator } => Self::SaturationStart { actuator: (*actuator).into() },
+            K::SaturationStart { actuator } => {
+                Self::SaturationStart { actuator: (*actuator).into() }
+            }
             K::SaturationEnd { actuator } => Self::SaturationEnd { actuator: (*actuator).into() },
             K::ObstacleDetected { obstacle } => Self::ObstacleDetected { obstacle: *obstacle },
             K::CollisionStart => Self::CollisionStart,

@@ -8,12 +8,16 @@ import { chromium } from 'playwright-core';
 import { mkdirSync, readFileSync } from 'node:fs';
 import { dirname, join, resolve } from 'node:path';
 import { fileURLToPath } from 'node:url';
+import { createRequire } from 'node:module';
 
 const BASE = process.env.SHOAL_URL ?? 'http://127.0.0.1:8090';
 const ROOT = resolve(dirname(fileURLToPath(import.meta.url)), '..', '..');
 const SHOTS = process.env.SHOAL_SCREENSHOTS ?? join(ROOT, 'target', 'browser');
 const CHROMIUM = process.env.CHROMIUM ?? '/usr/bin/chromium';
 mkdirSync(SHOTS, { recursive: true });
+// A WebSocket client for the test's own controller: Node ≥ 22's global one, or before that the
+// `ws` that playwright-core bundles (the same browser-style API; no further dependency).
+const NodeWebSocket = globalThis.WebSocket ?? createRequire(import.meta.url)('playwright-core/lib/utilsBundle').ws;
 
 let passed = 0;
 let failed = 0;
@@ -114,6 +118,36 @@ async function downloadPng(selector, name) {
   return { bytes, filename: dl.suggestedFilename(), width: bytes.readUInt32BE(16), height: bytes.readUInt32BE(20) };
 }
 const compareIds = [];
+
+/**
+ * An external controller, from Node: attaches to `url` (a session's `/control`), answers each
+ * `observation` with `answer(obs)`, and resolves once the server sent `end` and closed, with
+ * the observations' steps, the `end` message and any `error`s. Rejects after `timeoutMs`.
+ */
+function runController(url, answer, timeoutMs = 60000) {
+  return new Promise((resolveRun, rejectRun) => {
+    const seen = { hello: null, steps: [], end: null, errors: [] };
+    const ws = new NodeWebSocket(url);
+    const timer = setTimeout(() => { ws.close(); rejectRun(new Error(`controller: no end within ${timeoutMs} ms (${seen.steps.length} observations)`)); }, timeoutMs);
+    ws.onmessage = (ev) => {
+      const m = JSON.parse(String(ev.data));
+      if (m.type === 'hello') seen.hello = m;
+      else if (m.type === 'observation') {
+        seen.steps.push(m.step);
+        const reply = answer(m);
+        if (reply) ws.send(JSON.stringify(reply));
+      }
+      else if (m.type === 'error') seen.errors.push(m);
+      else if (m.type === 'end') seen.end = m;
+    };
+    ws.onerror = (ev) => { clearTimeout(timer); rejectRun(new Error(`controller socket: ${ev?.message ?? ev?.error?.message ?? 'error'}`)); };
+    ws.onclose = (ev) => {
+      clearTimeout(timer);
+      if (seen.end) resolveRun(seen);
+      else rejectRun(new Error(`controller: closed (${ev.code}) before end, after ${seen.steps.length} observations`));
+    };
+  });
+}
 
 try {
   await check('GET / serves the dashboard with its assets', async () => {
@@ -441,6 +475,132 @@ try {
     return `${r.frames} frames in ${wall.toFixed(1)} s, ` +
       `${perFrame.toFixed(2)} ms/frame, redraw ${perDraw.toFixed(1)} ms mean / ${r.perf.drawMax.toFixed(0)} ms max over ${r.perf.draws}, ` +
       `3D ${(r.perf.renderMs / Math.max(1, r.perf.renders)).toFixed(0)} ms × ${r.perf.renders}; ${r.lens[0]} samples per series`;
+  });
+
+  await check('an external session shows "waiting for controller" and its URL; a controller from Node fills the Controller log; it completes', async () => {
+    await page.fill('#pace', '');
+    await page.fill('#every', '1');
+    await page.selectOption('#preset', 'remus-turn');
+    await page.waitForFunction(() => document.getElementById('scenario').value.includes('"remus-turn"'));
+    const doc = JSON.parse(await page.inputValue('#scenario'));
+    Object.assign(doc, { name: 'external-check', duration_s: 5 });
+    doc.control = { kind: 'external', level: 'actuators', period_s: 0.1, timeout_s: 30 };
+    await page.fill('#scenario', JSON.stringify(doc, null, 2));
+    const before = await page.evaluate(() => window.__shoal.state.id);
+    await page.click('#start');
+    // The session waits at step 0 for its controller: the page says so, with the URL.
+    await page.waitForFunction((b) => {
+      const sh = window.__shoal;
+      return sh.state.id && sh.state.id !== b && sh.state.hello && sh.controlStatus === 'waiting for controller';
+    }, before, { timeout: 20000 });
+    const id = await page.evaluate(() => window.__shoal.state.id);
+    assert(await page.isVisible('#control-status'), 'the control status is hidden');
+    assert((await page.textContent('#control-text')).trim() === 'waiting for controller', `status line: ${await page.textContent('#control-text')}`);
+    const url = (await page.textContent('#control-url')).trim();
+    assert(url === `${BASE.replace(/^http/, 'ws')}/api/v1/sessions/${id}/control`, `controller URL shown: ${url}`);
+    assert(await page.isVisible('#control-url') && await page.isVisible('#control-copy'), 'the URL or its Copy button is hidden');
+    assert(await page.isVisible('#ctl-panel'), 'the Controller log panel is hidden for an external session');
+    assert((await page.evaluate(() => window.__shoal.controllerLog.length)) === 0, 'log entries before any controller');
+    // The sessions list says it too (its line is updated by the session's poll).
+    await page.waitForFunction((i) => document.querySelector(`#sessions li[data-id="${i}"] .ctl`)?.textContent === 'waiting for controller',
+      id, { timeout: 15000 });
+    const waiting = await (await page.request.get(`${BASE}/api/v1/sessions/${id}`)).json();
+    assert(waiting.status === 'running' && waiting.control?.attached === false && waiting.control.waiting === true,
+      `REST view while waiting: ${waiting.status} ${JSON.stringify(waiting.control)}`);
+    await page.screenshot({ path: join(SHOTS, 'external-waiting.png') });
+
+    // A controller attaches at the URL the page shows.
+    const ctl = await runController(url, (obs) => ({
+      type: 'command', step: obs.step, vehicles: [{ thrust_n: 3.86, stern_rad: 0, rudder_rad: 0 }],
+      log: { note: 'hello from the test', step: obs.step },
+    }));
+    assert(ctl.hello?.session === id && ctl.hello.level === 'actuators', `hello ${JSON.stringify(ctl.hello)?.slice(0, 120)}`);
+    assert(ctl.errors.length === 0, `errors: ${JSON.stringify(ctl.errors)}`);
+    assert(ctl.end.status === 'completed', `controller's end: ${JSON.stringify(ctl.end)}`);
+    // One observation per control period, every 10 steps from step 0 (the last one at the end,
+    // t = 5 s, for the final state's command).
+    const n = ctl.steps.length;
+    assert(n >= 50 && ctl.steps.every((k, i) => k === 10 * i), `observations at steps ${ctl.steps.slice(0, 4)}… (${n})`);
+    await page.waitForFunction((k) => {
+      const sh = window.__shoal;
+      return sh.state.ended && sh.controllerLog.length === k && document.querySelectorAll('#ctl-log li').length === k;
+    }, n, { timeout: 20000 });
+    const r = await page.evaluate(() => ({
+      status: window.__shoal.state.status, control: window.__shoal.controlStatus,
+      log: window.__shoal.controllerLog.map((e) => ({ step: e.step, t_s: e.t_s, kind: e.kind, log: e.log })),
+      items: [...document.querySelectorAll('#ctl-log li')].map((li) => li.textContent),
+      count: document.getElementById('ctl-count').textContent,
+      statusHidden: document.getElementById('control-status').hidden,
+    }));
+    assert(r.status === 'completed', `session ${r.status}`);
+    assert(r.control === '' && r.statusHidden, `control status after the end: "${r.control}"`);
+    const want = [...ctl.steps].reverse(); // newest on top
+    assert(r.log.map((e) => e.step).join() === want.join(), `log steps ${r.log.map((e) => e.step).slice(0, 5)}…, want ${want.slice(0, 5)}…`);
+    assert(r.log.every((e) => e.kind === 'log' && e.log.note === 'hello from the test' && e.log.step === e.step), 'log objects differ from what the controller sent');
+    const last = ctl.steps.at(-1);
+    assert(Math.abs(r.log[0].t_s - last * 0.01) < 1e-9, `newest entry at t = ${r.log[0].t_s} s, step ${last}`);
+    assert(r.items[0] === `t=${(last * 0.01).toFixed(2)} s: {"note":"hello from the test","step":${last}}`, `first line: ${r.items[0]}`);
+    assert(r.items.at(-1) === 't=0.00 s: {"note":"hello from the test","step":0}', `last line: ${r.items.at(-1)}`);
+    assert(r.count === `(${n})`, `count: ${r.count}`);
+    await page.evaluate(() => { document.querySelector('aside').scrollTop = 0; document.querySelector('main').scrollTop = 0; });
+    await page.screenshot({ path: join(SHOTS, 'external.png') });
+    return `session ${id.slice(0, 8)}: waited for its controller; ${n} observations answered; ${r.log.length} log lines, newest "${r.items[0]}"`;
+  });
+
+  await check('command_held (on_timeout hold, a silent controller) shows once per step, not per vehicle; the status words', async () => {
+    const id = await postPreset('paper-no-obstacles', (d) => {
+      d.name = 'held-check';
+      d.duration_s = 2;
+      d.realtime_factor = null;
+      // attach_timeout_s (default 60 s) bounds the wait for the first controller to attach;
+      // timeout_s each command after (2 s: three holds).
+      d.control = { kind: 'external', level: 'actuators', period_s: 0.5, timeout_s: 2, on_timeout: 'hold' };
+    });
+    // A controller that answers step 0 and then says nothing (but stays attached): every later
+    // command is held, for each of the 4 vehicles (3 holds of 2 s).
+    const url = `${BASE.replace(/^http/, 'ws')}/api/v1/sessions/${id}/control`;
+    const zero = { thrust_n: 3, stern_rad: 0, rudder_rad: 0 };
+    const ctl = await runController(url, (obs) => (obs.step === 0
+      ? { type: 'command', step: 0, vehicles: [zero, zero, zero, zero], log: { note: 'first and last' } }
+      : null));
+    const info = await waitEnded(id, 60000);
+    assert(info.status === 'completed', `held-check ${info.status} (${info.reason})`);
+    const cmds = (await (await page.request.get(`${BASE}/api/v1/sessions/${id}/commands`)).text()).trim().split('\n').map((l) => JSON.parse(l));
+    const heldSteps = cmds.filter((c) => c.held).map((c) => c.step);
+    assert(heldSteps.length >= 3 && ctl.steps.length === cmds.length, `command log: ${heldSteps.length} held steps of ${cmds.length}; ${ctl.steps.length} observations`);
+    await page.click('#refresh');
+    const btn = page.locator(`#sessions li button[aria-label="Replay held-check session ${id.slice(0, 8)}"]`);
+    await btn.waitFor({ timeout: 10000 });
+    await btn.click();
+    await page.waitForFunction((i) => window.__shoal.state.id === i && window.__shoal.state.ended &&
+      window.__shoal.controllerLog.length > 0 && document.querySelectorAll('#ctl-log li').length === window.__shoal.controllerLog.length,
+    id, { timeout: 20000 });
+    const r = await page.evaluate(() => ({
+      log: window.__shoal.controllerLog.map((e) => ({ step: e.step, kind: e.kind })),
+      first: document.querySelector('#ctl-log li')?.textContent,
+      n: window.__shoal.state.run.n,
+    }));
+    assert(r.n === 4, `${r.n} vehicles`);
+    const want = [...heldSteps].reverse().map((step) => `held@${step}`).concat('log@0');
+    const got = r.log.map((e) => `${e.kind}@${e.step}`);
+    assert(got.join() === want.join(), `lines ${got}; want ${want} (the command log's held steps ${heldSteps})`);
+    assert(r.first === `t=${(heldSteps.at(-1) * 0.01).toFixed(2)} s: command held (timeout)`, `newest line: ${r.first}`);
+    // The status words for each state of the link (the REST view's `control`).
+    const words = await page.evaluate(async () => {
+      const { controlStatus } = await import('/web/control.js');
+      const v = (status, control) => controlStatus({ id: 'x', status, control })?.text ?? null;
+      return [
+        v('running', { attached: false, waiting: true, step: 0, replay: false }),
+        v('running', { attached: true, waiting: true, step: 30, replay: false }),
+        v('running', { attached: true, waiting: false, step: null, replay: false }),
+        v('running', { attached: false, waiting: false, step: null, replay: true }),
+        v('completed', { attached: false, waiting: false, step: null, replay: false }),
+        v('running', undefined),
+      ];
+    });
+    const wantWords = ['waiting for controller', 'controller thinking (step 30)', 'controller attached', 'replaying command log', null, null];
+    assert(JSON.stringify(words) === JSON.stringify(wantWords), `status words ${JSON.stringify(words)}`);
+    return `${heldSteps.length} held steps × 4 vehicles → ${heldSteps.length} held lines + 1 log line; newest "${r.first}"`;
   });
 
   // ------------------------------------------------------------ the sweep view

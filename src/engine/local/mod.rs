@@ -117,7 +117,9 @@ impl Executor for LocalPool {
         }
         let summary = inner.world.as_ref().map(World::summary);
         let was_queued = inner.status == SessionStatus::Queued;
-        let was_parked = std::mem::take(&mut inner.parked);
+        // A session waiting for its controller is in the timer only (its entry goes stale).
+        let was_waiting = inner.control.as_ref().is_some_and(|c| c.awaiting.is_some());
+        let was_parked = std::mem::take(&mut inner.parked) || was_waiting;
         let end = EndInfo { status, reason: Some(reason.to_string()), summary };
         session.finish_locked(&mut inner, end, self.registry.durable.as_ref());
         drop(inner);
@@ -206,5 +208,13 @@ impl Executor for LocalPool {
         };
         drop(sched);
         ExecutorStats { sleeping: self.scheduler.timer.len(), ..stats }
+    }
+
+    fn command_taken(&self, session: &Arc<Session>) {
+        self.scheduler.make_ready(session.clone());
+    }
+
+    fn relays_controllers(&self) -> bool {
+        true
     }
 }

@@ -4,6 +4,7 @@
 //! timer until its next frame is due (paced and ahead of its pace), or nowhere (paused: parked).
 
 use super::LocalPool;
+use crate::engine::control::{Awaiting, ChunkControl, record_taken, replay_next};
 use crate::engine::log::{EndInfo, Pending};
 use crate::engine::session::Session;
 use crate::lifecycle::SessionStatus;
@@ -30,29 +31,91 @@ enum ChunkEnd {
     Cancelled,
     /// The simulation diverged.
     Failed(SimError),
+    /// An external controller's command is due (the step's frame is not recorded yet).
+    AwaitCommand,
 }
 
 /// Steps `world` up to step `target` (or its end), collecting recorded frames and events
-/// exactly as `run::run_scenario` records them.
+/// exactly as `run::run_scenario` records them. Under external control it stops where a
+/// command is due (the step's frame and events wait for it in `ctl`), unless `ctl` replays a
+/// command log.
 fn run_chunk(
     world: &mut World,
     target: u64,
     cancel: &AtomicBool,
     out: &mut Vec<Pending>,
+    ctl: Option<&mut ChunkControl>,
 ) -> ChunkEnd {
-    while world.frame().step < target && !world.is_done() {
+    let mut ctl = ctl;
+    loop {
+        if world.awaiting_command() {
+            let Some(c) = ctl.as_deref_mut() else { return ChunkEnd::AwaitCommand };
+            let Some(replay) = c.replay.as_mut() else { return ChunkEnd::AwaitCommand };
+            if let Err(reason) = replay_next(world, replay) {
+                return ChunkEnd::Failed(SimError::Controller(reason));
+            }
+            record_taken(world, &mut c.step_events, out);
+        }
+        if world.frame().step >= target || world.is_done() {
+            break;
+        }
         if let Err(e) = world.step() {
             return ChunkEnd::Failed(e);
         }
-        if world.is_record_step() {
-            out.push(Pending::Frame(world.frame().clone()));
+        match ctl.as_deref_mut() {
+            // The frame carries the command taken at this step: recorded with it.
+            Some(c) if world.awaiting_command() => c.step_events.extend_from_slice(world.events()),
+            _ => {
+                if world.is_record_step() {
+                    out.push(Pending::Frame(world.frame().clone()));
+                }
+                out.extend(world.events().iter().cloned().map(Pending::Event));
+            }
         }
-        out.extend(world.events().iter().cloned().map(Pending::Event));
         if world.frame().step.is_multiple_of(CANCEL_CHECK_EVERY) && cancel.load(Ordering::Relaxed) {
             return ChunkEnd::Cancelled;
         }
     }
     if world.is_done() { ChunkEnd::Done } else { ChunkEnd::Continue }
+}
+
+/// Longest wait for a controller's command (validation caps `timeout_s` below).
+const MAX_WAIT: Duration = Duration::from_secs(24 * 3600);
+
+/// A waiting session's deadline passed: holds the command in force (`on_timeout: hold`;
+/// recorded as a command would be) or says why the session fails.
+fn on_deadline(
+    pool: &LocalPool,
+    session: &Session,
+    inner: &mut crate::engine::session::Inner,
+    due: Awaiting,
+) -> Result<(), String> {
+    let crate::engine::session::Inner { world: Some(world), control: Some(c), .. } = inner else {
+        return Err("internal error: a waiting session lost its world".into());
+    };
+    let timeout_s = world.external().map_or(0.0, |e| e.timeout_s);
+    if !c.ever_attached {
+        let attach_s = world.external().map_or(0.0, |e| e.attach_timeout_s);
+        return Err(format!("no controller attached within {attach_s} s"));
+    }
+    if !world.hold_command() {
+        return Err(format!(
+            "external controller: no command for step {} within {timeout_s} s",
+            due.step
+        ));
+    }
+    let mut batch = Vec::new();
+    record_taken(world, &mut c.chunk.step_events, &mut batch);
+    c.awaiting = None;
+    if let Some(port) = &session.control {
+        port.next_wait();
+    }
+    let n_frames = batch.iter().filter(|p| matches!(p, Pending::Frame(_))).count();
+    pool.registry.metrics.frames_recorded.fetch_add(n_frames as u64, Ordering::Relaxed);
+    if let Some(log) = session.log() {
+        log.append(batch);
+    }
+    Ok(())
 }
 
 /// The text of a panic payload.
@@ -96,6 +159,20 @@ pub(super) fn step_session(pool: &LocalPool, session: Arc<Session>) {
         drop(inner);
         scheduler.release_slot(&session);
         return;
+    }
+    if let Some(due) = inner.control.as_ref().and_then(|c| c.awaiting) {
+        if Instant::now() < due.deadline {
+            return; // Not due yet: the deadline's timer entry wakes it.
+        }
+        if let Err(reason) = on_deadline(pool, &session, &mut inner, due) {
+            let summary = inner.world.as_ref().map(World::summary);
+            let end = EndInfo { status: SessionStatus::Failed, reason: Some(reason), summary };
+            session.finish_locked(&mut inner, end, durable);
+            drop(inner);
+            scheduler.release_slot(&session);
+            registry.enforce_retention();
+            return;
+        }
     }
     if inner.paused {
         inner.parked = true;
@@ -154,11 +231,12 @@ pub(super) fn step_session(pool: &LocalPool, session: Arc<Session>) {
         }
     }
     inner.on_worker = true;
+    let mut ctl = inner.control.as_mut().map(|c| std::mem::take(&mut c.chunk));
     drop(inner);
 
     let mut batch = Vec::new();
     let outcome = catch_unwind(AssertUnwindSafe(|| {
-        run_chunk(&mut world, target, &session.cancel_requested, &mut batch)
+        run_chunk(&mut world, target, &session.cancel_requested, &mut batch, ctl.as_mut())
     }));
     let stepped = world.frame().step.saturating_sub(step);
     registry.metrics.steps.fetch_add(stepped, Ordering::Relaxed);
@@ -172,6 +250,9 @@ pub(super) fn step_session(pool: &LocalPool, session: Arc<Session>) {
 
     let mut inner = session.lock();
     inner.on_worker = false;
+    if let (Some(c), Some(ctl)) = (inner.control.as_mut(), ctl) {
+        c.chunk = ctl;
+    }
     let end = match outcome {
         Err(payload) => {
             let message = panic_message(payload.as_ref());
@@ -191,14 +272,20 @@ pub(super) fn step_session(pool: &LocalPool, session: Arc<Session>) {
             Some("cancelled by a client".into()),
             Some(world.summary()),
         )),
-        Ok(ChunkEnd::Continue) if session.cancel_requested.load(Ordering::Relaxed) => Some((
-            SessionStatus::Cancelled,
-            Some("cancelled by a client".into()),
-            Some(world.summary()),
-        )),
-        Ok(ChunkEnd::Continue) => None,
+        Ok(ChunkEnd::Continue | ChunkEnd::AwaitCommand)
+            if session.cancel_requested.load(Ordering::Relaxed) =>
+        {
+            Some((
+                SessionStatus::Cancelled,
+                Some("cancelled by a client".into()),
+                Some(world.summary()),
+            ))
+        }
+        Ok(ChunkEnd::Continue | ChunkEnd::AwaitCommand) => None,
     };
     if let Some((status, reason, summary)) = end {
+        // Back in the session for its end's record (the command log).
+        inner.world = Some(world);
         // A cancel may carry its own status and reason (deletion, shutdown).
         let (status, reason) = match (status, inner.reason.take()) {
             (SessionStatus::Cancelled, Some(r)) => (inner.cancel_status, Some(r)),
@@ -223,7 +310,27 @@ pub(super) fn step_session(pool: &LocalPool, session: Arc<Session>) {
         }
     }
     let step = world.frame().step;
+    let awaiting = world.awaiting_command();
+    // Before a controller has attached, the wait is for the attach.
+    let attached = inner.control.as_ref().is_some_and(|c| c.ever_attached);
+    let timeout_s =
+        world.external().map_or(0.0, |e| if attached { e.timeout_s } else { e.attach_timeout_s });
     inner.world = Some(world);
+    if awaiting {
+        // Waits for its controller, on no worker: in the timer until its deadline.
+        let timeout = Duration::try_from_secs_f64(timeout_s).unwrap_or(MAX_WAIT);
+        let deadline = Instant::now() + timeout.min(MAX_WAIT);
+        if let Some(c) = inner.control.as_mut() {
+            c.awaiting = Some(Awaiting { step, deadline });
+        }
+        drop(inner);
+        if let Some(port) = &session.control {
+            let wait = port.next_wait();
+            port.notify();
+            scheduler.timer.schedule_deadline(deadline, session, wait);
+        }
+        return;
+    }
     if inner.paused {
         inner.parked = true;
         return;

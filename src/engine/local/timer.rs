@@ -5,6 +5,7 @@ use super::scheduler::Scheduler;
 use crate::engine::session::Session;
 use std::cmp::Ordering as CmpOrdering;
 use std::collections::BinaryHeap;
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Instant;
 
@@ -13,6 +14,16 @@ struct TimerEntry {
     due: Instant,
     n: u64,
     session: Arc<Session>,
+    /// A controller's deadline: the wait it ends (stale once the session's wait moved on).
+    wait: Option<u64>,
+}
+
+impl TimerEntry {
+    /// Whether the entry still means something (a deadline of a wait that ended does not).
+    fn is_live(&self) -> bool {
+        let port = self.session.control.as_ref();
+        self.wait.is_none_or(|w| port.is_some_and(|p| p.wait_seq.load(Ordering::Relaxed) == w))
+    }
 }
 
 impl PartialEq for TimerEntry {
@@ -53,11 +64,21 @@ impl Timer {
     }
 
     pub fn schedule(&self, due: Instant, session: Arc<Session>) {
+        self.schedule_entry(due, session, None);
+    }
+
+    /// Wakes a session waiting for its controller at its deadline, unless wait `wait` has
+    /// ended by then.
+    pub fn schedule_deadline(&self, due: Instant, session: Arc<Session>, wait: u64) {
+        self.schedule_entry(due, session, Some(wait));
+    }
+
+    fn schedule_entry(&self, due: Instant, session: Arc<Session>, wait: Option<u64>) {
         let mut inner = self.lock();
         inner.n += 1;
         let n = inner.n;
         let earliest = inner.heap.peek().is_none_or(|top| due < top.due);
-        inner.heap.push(TimerEntry { due, n, session });
+        inner.heap.push(TimerEntry { due, n, session, wait });
         if earliest {
             self.cv.notify_one();
         }
@@ -83,7 +104,7 @@ impl Timer {
             let now = Instant::now();
             let mut due = Vec::new();
             while inner.heap.peek().is_some_and(|top| top.due <= now) {
-                if let Some(e) = inner.heap.pop() {
+                if let Some(e) = inner.heap.pop().filter(TimerEntry::is_live) {
                     due.push(e.session);
                 }
             }

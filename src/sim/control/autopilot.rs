@@ -31,7 +31,6 @@ use super::wrap_angle;
 use crate::sim::model::{Actuators, Plant, VehicleState};
 use serde::{Deserialize, Serialize};
 
-
 const DEG: f64 = std::f64::consts::PI / 180.0;
 
 /// Speed set-points accepted by [`check_setpoint`] [m/s]: REMUS 100 flies up to about 2.5 m/s

@@ -47,6 +47,11 @@ pub struct External {
     /// `fail` (default) or `hold`.
     #[serde(default)]
     pub on_timeout: OnTimeout,
+    /// Service sessions: wall-clock time for a controller to attach once the session runs
+    /// [s], in (0, 3600]; a session none attaches to ends `failed` (whatever `on_timeout`
+    /// says). Default 60. The CLI starts its controller itself and ignores it.
+    #[serde(default = "default_attach_timeout_s")]
+    pub attach_timeout_s: f64,
     /// Autopilot gains (level `autopilot`); every one has a documented default.
     #[serde(default, skip_serializing_if = "is_default_gains")]
     pub autopilot: AutopilotGains,
@@ -54,6 +59,10 @@ pub struct External {
 
 fn default_timeout_s() -> f64 {
     10.0
+}
+
+fn default_attach_timeout_s() -> f64 {
+    60.0
 }
 
 fn is_default_gains(g: &AutopilotGains) -> bool {
@@ -113,7 +122,9 @@ impl SetpointEntry {
         let vertical = match (self.depth_m, self.pitch_deg) {
             (Some(d), None) => Vertical::DepthM(d),
             (None, Some(p)) => Vertical::PitchRad(p.to_radians()),
-            (Some(_), Some(_)) => return Err(("pitch_deg", "give depth_m or pitch_deg, not both".into())),
+            (Some(_), Some(_)) => {
+                return Err(("pitch_deg", "give depth_m or pitch_deg, not both".into()));
+            }
             (None, None) => return Err(("depth_m", "give one of depth_m, pitch_deg".into())),
         };
         let lateral = match (self.heading_deg, self.yaw_rate_dps) {
@@ -122,7 +133,9 @@ impl SetpointEntry {
             (Some(_), Some(_)) => {
                 return Err(("yaw_rate_dps", "give heading_deg or yaw_rate_dps, not both".into()));
             }
-            (None, None) => return Err(("heading_deg", "give one of heading_deg, yaw_rate_dps".into())),
+            (None, None) => {
+                return Err(("heading_deg", "give one of heading_deg, yaw_rate_dps".into()));
+            }
         };
         let sp = Setpoint { speed_mps: self.speed_mps, vertical, lateral };
         // Range messages name the document's fields (degrees), not the protocol's.
@@ -147,8 +160,7 @@ impl AutopilotSchedule {
     pub fn setpoint_at(&self, i: usize, t_s: f64) -> Option<Setpoint> {
         self.schedule
             .iter()
-            .filter(|e| e.vehicle.is_none_or(|v| v == i) && super::starts_by(e.from_s, t_s))
-            .next_back()
+            .rfind(|e| e.vehicle.is_none_or(|v| v == i) && super::starts_by(e.from_s, t_s))
             .and_then(|e| e.setpoint().ok())
     }
 }

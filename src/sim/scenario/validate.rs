@@ -1,8 +1,8 @@
 //! Range checks that make a run meaningful and safe; every problem is reported with its path.
 
-use crate::sim::control::{AutopilotGains, AutopilotSchedule, External};
 use super::{Disturbances, FieldError, Scenario, ScenarioError};
 use crate::sim::control::formation::{Derivatives, GainSchedule};
+use crate::sim::control::{AutopilotGains, AutopilotSchedule, External};
 use crate::sim::control::{Control, Formation, OpenLoop, push_key};
 use crate::sim::model::PlantKind;
 use crate::sim::model::{ParamError, VEHICLE_PRESETS, VehicleModel, VehicleParams};
@@ -266,8 +266,11 @@ fn check_disturbances(c: &mut Checker, d: &Disturbances, s: &Scenario, dt_ok: bo
         // formation observer), which need a structure to carry the leader.
         Control::External(_) | Control::Autopilot(_) => {
             if s.structure.is_none() && d.acoustic_link.is_some() {
-                c.err("disturbances.acoustic_link", "the acoustic link carries the virtual \
-                       leaders: it needs a structure");
+                c.err(
+                    "disturbances.acoustic_link",
+                    "the acoustic link carries the virtual \
+                       leaders: it needs a structure",
+                );
             }
         }
         Control::Formation(f) => {
@@ -415,11 +418,12 @@ fn check_external(c: &mut Checker, e: &External, dt_s: f64, dt_ok: bool) {
             );
         }
     }
-    if !(e.timeout_s.is_finite() && e.timeout_s > 0.0 && e.timeout_s <= MAX_CONTROL_TIMEOUT_S) {
-        c.err(
-            "control.timeout_s",
-            format!("must be in (0, {MAX_CONTROL_TIMEOUT_S}] s, got {}", e.timeout_s),
-        );
+    for (path, t) in
+        [("control.timeout_s", e.timeout_s), ("control.attach_timeout_s", e.attach_timeout_s)]
+    {
+        if !(t.is_finite() && t > 0.0 && t <= MAX_CONTROL_TIMEOUT_S) {
+            c.err(path, format!("must be in (0, {MAX_CONTROL_TIMEOUT_S}] s, got {t}"));
+        }
     }
     check_gains(c, &e.autopilot);
 }

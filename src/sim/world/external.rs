@@ -333,7 +333,8 @@ impl Outside {
             }
             None => (truth, None, self.sonar.as_ref().map_or(&[][..], |m| &m.obstacles[..])),
         };
-        let mask = detected_mask.or_else(|| self.sonar.as_ref().map(|m| m.detected[i])).unwrap_or(0);
+        let mask =
+            detected_mask.or_else(|| self.sonar.as_ref().map(|m| m.detected[i])).unwrap_or(0);
         let delta = position - truth;
         let detections = obstacles
             .iter()

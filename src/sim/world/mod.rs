@@ -592,7 +592,12 @@ impl World {
         out.take(step, vehicles, log.clone())?;
         self.events.clear();
         if let Some(log) = log {
-            self.events.push(Event { step, t_s, vehicle: 0, kind: EventKind::ControllerLog { log } });
+            self.events.push(Event {
+                step,
+                t_s,
+                vehicle: 0,
+                kind: EventKind::ControllerLog { log },
+            });
         }
         self.apply_outside();
         Ok(())
@@ -620,7 +625,10 @@ impl World {
         if record.step != self.frame.step {
             return Err(CommandError::new(
                 "step",
-                format!("recorded for step {}, the run is at step {}", record.step, self.frame.step),
+                format!(
+                    "recorded for step {}, the run is at step {}",
+                    record.step, self.frame.step
+                ),
             ));
         }
         if record.held {
@@ -667,9 +675,11 @@ impl World {
         if out.flies_setpoints() {
             self.frame.setpoints.clear();
             let n = self.frame.vehicles.len();
-            self.frame.setpoints.extend((0..n).map(|i| {
-                out.setpoint(i, t_s).map_or([f64::NAN; 5], |sp| setpoint_columns(&sp))
-            }));
+            self.frame.setpoints.extend(
+                (0..n).map(|i| {
+                    out.setpoint(i, t_s).map_or([f64::NAN; 5], |sp| setpoint_columns(&sp))
+                }),
+            );
         }
     }
 

@@ -1,0 +1,285 @@
+//! External controllers (`control.kind = "external"`). When the world wants a command the
+//! worker stops the chunk before recording the frame (`ChunkEnd::AwaitCommand`) and the
+//! session *waits*: it keeps its running slot but sits on no worker and in no queue, only in
+//! the timer, which holds its deadline (now + `timeout_s`). The controller attached over
+//! `GET /sessions/{id}/control` is woken (`ControlPort::changed`), reads the observation
+//! ([`Engine::pending_observation`]) and answers; [`Engine::supply_command`] takes the command
+//! under the session's lock (pure and cheap, no store), records the frame and the step's events
+//! as the chunk would have, and makes the session ready. At the deadline a worker holds the
+//! command (`on_timeout: hold`) or ends the session `failed`. A rerun of an ended session
+//! replays its command log (kept in the store with its end) instead of waiting.
+
+use super::Engine;
+use super::errors::ControlError;
+use super::log::Pending;
+use super::session::{Inner, Session};
+use crate::lifecycle::SessionStatus;
+use crate::sim::control::{CommandError, VehicleCommand};
+use crate::sim::world::{CommandRecord, Event, Observation, World};
+use crate::store::{StoreError, records};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+use tokio::sync::watch;
+
+/// The session's side of its controller link; present only under external control.
+#[derive(Debug)]
+pub(crate) struct ControlPort {
+    /// Bumped when a command falls due: the controller's connection waits on it.
+    changed: watch::Sender<u64>,
+    /// Bumped when a wait starts or ends: a timer entry of an earlier wait is stale.
+    pub wait_seq: AtomicU64,
+}
+
+impl ControlPort {
+    pub fn new() -> Self {
+        Self { changed: watch::Sender::new(0), wait_seq: AtomicU64::new(0) }
+    }
+
+    /// Wakes the controller's connection.
+    pub fn notify(&self) {
+        self.changed.send_modify(|v| *v += 1);
+    }
+
+    /// A new wait's sequence number (the old one's timer entry is stale from now on).
+    pub fn next_wait(&self) -> u64 {
+        self.wait_seq.fetch_add(1, Ordering::Relaxed) + 1
+    }
+}
+
+/// A command due: for which step, until when.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Awaiting {
+    pub step: u64,
+    pub deadline: Instant,
+}
+
+/// A command log fed back in place of a controller (a rerun's replay).
+#[derive(Debug, Clone)]
+pub(crate) struct Replay {
+    pub records: Arc<[CommandRecord]>,
+    pub next: usize,
+}
+
+/// What a chunk needs of the control state while the world is on a worker.
+#[derive(Debug, Default)]
+pub(crate) struct ChunkControl {
+    /// Events of the step that made the command due (recorded after its frame).
+    pub step_events: Vec<Event>,
+    pub replay: Option<Replay>,
+}
+
+/// The mutable control state, in the session's `Inner`.
+#[derive(Debug, Default)]
+pub(crate) struct ControlState {
+    /// A controller's connection is open.
+    pub attached: bool,
+    /// A controller attached at least once.
+    pub ever_attached: bool,
+    /// The command due, while the session waits.
+    pub awaiting: Option<Awaiting>,
+    pub chunk: ChunkControl,
+    /// The command log, kept at the end for the store.
+    pub final_log: Option<Arc<[CommandRecord]>>,
+}
+
+/// The control part of a session's view.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ControlView {
+    /// A controller is connected.
+    pub attached: bool,
+    /// The session waits for a command.
+    pub waiting: bool,
+    /// The step the command is due for, while waiting.
+    pub step: Option<u64>,
+    /// The session replays a stored command log (no controller needed).
+    pub replay: bool,
+}
+
+/// Why a controller could not attach.
+#[derive(Debug, thiserror::Error)]
+pub enum AttachError {
+    /// No such session, or it has ended.
+    #[error(transparent)]
+    Control(ControlError),
+    /// The session is not under external control, or replays a command log.
+    #[error("{0}")]
+    NotExternal(&'static str),
+    /// A controller is attached already.
+    #[error("a controller is attached to this session already")]
+    AlreadyAttached,
+    /// This server relays no controllers (cluster mode).
+    #[error("external controllers are not relayed in cluster mode")]
+    NotHere,
+}
+
+/// Records what taking (or holding, or replaying) a command made of the step: its frame if it
+/// is recorded, the step's own events, then the command's.
+pub(crate) fn record_taken(world: &World, step_events: &mut Vec<Event>, out: &mut Vec<Pending>) {
+    if world.is_record_step() {
+        out.push(Pending::Frame(world.frame().clone()));
+    }
+    out.extend(step_events.drain(..).map(Pending::Event));
+    out.extend(world.events().iter().cloned().map(Pending::Event));
+}
+
+/// Feeds the next replayed command to `world`; `Err`: the end's reason.
+pub(crate) fn replay_next(world: &mut World, replay: &mut Replay) -> Result<(), String> {
+    let step = world.frame().step;
+    let Some(record) = replay.records.get(replay.next) else {
+        return Err(format!("replay: the command log has no command for step {step}"));
+    };
+    world.replay_command(record).map_err(|e| format!("replay: {e}"))?;
+    replay.next += 1;
+    Ok(())
+}
+
+impl ControlState {
+    /// The state of a session about to step `world`, replaying `replay` if given.
+    pub fn new(replay: Option<Arc<[CommandRecord]>>) -> Self {
+        let replay = replay.map(|records| Replay { records, next: 0 });
+        Self { chunk: ChunkControl { replay, ..ChunkControl::default() }, ..Self::default() }
+    }
+
+    /// Keeps the world's command log for the end's record (before the world is dropped).
+    pub fn keep_log(&mut self, world: Option<&World>) {
+        if let Some(w) = world {
+            self.final_log = Some(w.command_log().into());
+        }
+    }
+}
+
+impl Session {
+    /// The control part of the view (`None`: not under external control).
+    pub(crate) fn control_view(inner: &Inner) -> Option<ControlView> {
+        inner.control.as_ref().map(|c| ControlView {
+            attached: c.attached,
+            waiting: c.awaiting.is_some(),
+            step: c.awaiting.map(|a| a.step),
+            replay: c.chunk.replay.is_some(),
+        })
+    }
+
+    /// Wakes on every command due (`None`: not under external control).
+    pub fn control_changes(&self) -> Option<watch::Receiver<u64>> {
+        self.control.as_ref().map(|p| p.changed.subscribe())
+    }
+
+    /// The command log kept at the end, as the store keeps it.
+    pub(crate) fn commands_json(inner: &Inner) -> Option<String> {
+        let c = inner.control.as_ref()?;
+        Some(records::commands_json(c.final_log.as_deref().unwrap_or(&[])))
+    }
+}
+
+impl Engine {
+    /// Attaches a controller to a live session under external control. No store.
+    pub fn attach_controller(&self, session: &Arc<Session>) -> Result<(), AttachError> {
+        if !self.executor.relays_controllers() {
+            return Err(AttachError::NotHere);
+        }
+        let mut inner = session.lock();
+        if inner.has_ended() {
+            return Err(AttachError::Control(ControlError::Ended));
+        }
+        let Some(c) = inner.control.as_mut() else {
+            return Err(AttachError::NotExternal("this session is not under external control"));
+        };
+        if c.chunk.replay.is_some() {
+            return Err(AttachError::NotExternal("this session replays a stored command log"));
+        }
+        if c.attached {
+            return Err(AttachError::AlreadyAttached);
+        }
+        c.attached = true;
+        c.ever_attached = true;
+        Ok(())
+    }
+
+    /// The controller's connection closed: a session still live ends `failed`. Writes the end
+    /// through the store: call it off the async threads.
+    pub fn detach_controller(&self, session: &Arc<Session>) {
+        let mut inner = session.lock();
+        let Some(c) = inner.control.as_mut() else { return };
+        c.attached = false;
+        if inner.has_ended() {
+            return;
+        }
+        let step = session.progress_step.load(Ordering::Relaxed);
+        drop(inner);
+        let reason = format!("external controller disconnected at step {step}");
+        self.executor.stop_session(session, SessionStatus::Failed, &reason);
+    }
+
+    /// The observation for the command due now, if one is due.
+    pub fn pending_observation(&self, session: &Session) -> Option<Observation> {
+        let inner = session.lock();
+        inner.control.as_ref()?.awaiting?;
+        inner.world.as_ref().map(World::observation)
+    }
+
+    /// Takes the controller's command for `step`: refused (nothing changed) when no command
+    /// is due, for another step, or the world refuses it; else the step's frame and events
+    /// are recorded and the session steps on. Pure and cheap, no store.
+    pub fn supply_command(
+        &self,
+        session: &Arc<Session>,
+        step: u64,
+        vehicles: &[VehicleCommand],
+        log: Option<String>,
+    ) -> Result<(), CommandError> {
+        let mut inner = session.lock();
+        let Inner { world, control, .. } = &mut *inner;
+        let (Some(world), Some(c)) = (world.as_mut(), control.as_mut()) else {
+            return Err(CommandError::new("(root)", "the session has ended"));
+        };
+        let Some(due) = c.awaiting else {
+            return Err(CommandError::new("(root)", "no command is due now"));
+        };
+        if step != due.step {
+            return Err(CommandError::new(
+                "step",
+                format!("the command is for step {step}; the run waits for step {}", due.step),
+            ));
+        }
+        world.supply_command(vehicles, log)?;
+        let mut batch = Vec::new();
+        record_taken(world, &mut c.chunk.step_events, &mut batch);
+        c.awaiting = None;
+        if let Some(port) = &session.control {
+            port.next_wait();
+        }
+        let n_frames = batch.iter().filter(|p| matches!(p, Pending::Frame(_))).count();
+        self.registry.metrics.frames_recorded.fetch_add(n_frames as u64, Ordering::Relaxed);
+        if let Some(log) = session.log() {
+            log.append(batch);
+        }
+        if inner.paused {
+            inner.parked = true;
+            return Ok(());
+        }
+        drop(inner);
+        self.executor.command_taken(session);
+        Ok(())
+    }
+
+    /// A session's stored command log (`None`: no such session or no log stored). Blocking
+    /// I/O.
+    pub fn commands(&self, session: &Session) -> Result<Option<Vec<CommandRecord>>, StoreError> {
+        {
+            let inner = session.lock();
+            if let Some(log) = inner.control.as_ref().and_then(|c| c.final_log.clone())
+                && inner.status.is_final()
+            {
+                return Ok(Some(log.to_vec()));
+            }
+        }
+        match self.registry.store() {
+            Some(store) => store
+                .load_commands(&session.id)?
+                .map(|text| records::commands_from_json(&text))
+                .transpose(),
+            None => Ok(None),
+        }
+    }
+}
