@@ -228,6 +228,10 @@ impl Executor for Broker {
     fn relays_controllers(&self) -> bool {
         false
     }
+
+    fn restart_wait(&self, _session: &Arc<Session>, _due: std::time::Instant) {
+        // Never called, as `command_taken`.
+    }
 }
 
 /// Publishes variants `ks` of `job`, `PUBLISH_WINDOW` acks in flight at a time, with message

@@ -19,7 +19,7 @@ use crate::sim::world::{CommandRecord, Event, Observation, World};
 use crate::store::{StoreError, records};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 use tokio::sync::watch;
 
 /// The session's side of its controller link; present only under external control.
@@ -192,7 +192,22 @@ impl Engine {
             return Err(AttachError::AlreadyAttached);
         }
         c.attached = true;
-        c.ever_attached = true;
+        let first = !std::mem::replace(&mut c.ever_attached, true);
+        // Waiting for this attach (under `attach_timeout_s`): the command timeout runs from now.
+        let timeout_s = inner.world.as_ref().and_then(World::external).map(|e| e.timeout_s);
+        let restarted = match (inner.control.as_mut().and_then(|c| c.awaiting.as_mut()), timeout_s)
+        {
+            (Some(due), Some(t)) if first => {
+                let timeout = Duration::try_from_secs_f64(t).unwrap_or(Duration::MAX);
+                due.deadline = Instant::now().checked_add(timeout).unwrap_or(due.deadline);
+                Some(due.deadline)
+            }
+            _ => None,
+        };
+        drop(inner);
+        if let Some(deadline) = restarted {
+            self.executor.restart_wait(session, deadline);
+        }
         Ok(())
     }
 

@@ -105,4 +105,8 @@ pub(crate) trait Executor: Send + Sync + std::fmt::Debug {
 
     /// Whether controllers attach to sessions here (the local pool; not a cluster's broker).
     fn relays_controllers(&self) -> bool;
+
+    /// A controller attached while `session` waits: its wait restarts with deadline `due`
+    /// (the attach timeout gives way to the command timeout). Never blocks.
+    fn restart_wait(&self, session: &Arc<Session>, due: std::time::Instant);
 }

@@ -217,4 +217,11 @@ impl Executor for LocalPool {
     fn relays_controllers(&self) -> bool {
         true
     }
+
+    fn restart_wait(&self, session: &Arc<Session>, due: std::time::Instant) {
+        if let Some(port) = &session.control {
+            let wait = port.next_wait();
+            self.scheduler.timer.schedule_deadline(due, session.clone(), wait);
+        }
+    }
 }
