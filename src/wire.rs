@@ -5,6 +5,7 @@
 //! (`wire/results.rs`), mapped from the core's: nothing the core derives reaches a client.
 
 pub mod control;
+pub(crate) mod controller_link;
 mod results;
 
 pub use results::{

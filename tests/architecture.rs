@@ -768,10 +768,9 @@ const ENGINE_CALLS_WITHOUT_STORE: &[&str] = &[
     "resume",
     // `Engine::start`: an engine without a store (no data dir), so nothing to write.
     "start",
-    // External controllers: flags and the world under the session's lock (`engine/control.rs`).
-    "attach_controller",
-    "pending_observation",
-    "supply_command",
+    // External controllers: a handle whose calls change flags and the world under the
+    // session's lock (`engine/control.rs`); detaching, which may write, goes off the threads.
+    "controllers",
 ];
 
 /// Where a call runs, from the code around it.
@@ -941,12 +940,14 @@ fn the_store_imports_no_engine_cluster_server_or_wire() {
     );
 }
 
-/// (d) The wire is the edge: only the server and the command line import it.
+/// (d) The wire is the edge: only the server, the command line and the cluster import it —
+/// the cluster because its workers drive the external controllers relayed to them, in the
+/// protocol's own bytes (`cluster/controllers.rs`).
 #[test]
-fn only_the_server_and_the_command_line_import_the_wire() {
+fn only_the_server_the_command_line_and_the_cluster_import_the_wire() {
     assert_none(
         "a module below the server imports the wire",
-        importers_beyond(&Tree::read(), "wire", &["server", BIN]),
+        importers_beyond(&Tree::read(), "wire", &["server", BIN, "cluster"]),
     );
 }
 

@@ -467,3 +467,93 @@ async fn a_stopped_worker_hands_its_sessions_back_and_another_runs_them_whole() 
     heir.stop();
     api.stop();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_external_controller_on_any_api_node_drives_the_worker_and_its_run_replays() {
+    use common::controller::{connect, drive, external_doc, next, open_loop_doc, schedule};
+    let Some(svc) = services("controller") else { return };
+    let reference = cli_run(&open_loop_doc(), &svc.dir.join("cli"));
+    let first = svc.node("api", &[]);
+    let second = svc.node("api", &[]);
+
+    // Admitted through the first node while no worker runs: the controller attached to the
+    // second node waits (upgraded) until a worker takes the session, then gets its hello.
+    let id = first.created("/api/v1/sessions", &external_doc(json!({}))).await;
+    let mut ws = connect(&second.base, &id).await.expect("the controller's socket");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let worker = svc.node("worker", &["--workers", "1"]);
+    let hello = next(&mut ws).await;
+    assert_eq!(hello["type"], "hello", "{hello}");
+    assert_eq!(hello["session"], id.as_str());
+    // A second controller, through the other node: the worker refuses it, 409.
+    match connect(&first.base, &id).await {
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => assert_eq!(r.status(), 409),
+        other => panic!("a second controller: {:?}", other.map(|_| ())),
+    }
+    let path = format!("/api/v1/sessions/{id}");
+    let view = second.json(&path).await;
+    assert_eq!(view["control"]["attached"], true, "{view}");
+    let end = drive(&mut ws, &schedule()).await;
+    assert_eq!(end["status"], "completed", "{end}");
+    first.wait_for(&path, 30, |v| v["status"] == "completed").await;
+    let csv = first.text(&format!("{path}/trajectory?format=csv")).await;
+    assert!(csv == reference, "the relayed run differs from `shoal run` of the open loop");
+    let log = second.text(&format!("{path}/commands")).await;
+    assert_eq!(log.lines().count(), 121, "one command per control period");
+
+    // A rerun through the second node replays the stored log on the worker: the same bytes.
+    let r = second.post(&format!("{path}/rerun"), &json!({})).await;
+    assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
+    second.wait_for(&path, 30, |v| v["status"] == "completed").await;
+    assert!(second.text(&format!("{path}/trajectory?format=csv")).await == reference);
+    assert_eq!(second.text(&format!("{path}/commands")).await, log, "the replay's log");
+
+    // A controller that goes away mid-run (a rerun that waits for a new one): the session
+    // fails with the reason.
+    let r = second.post(&format!("{path}/rerun"), &json!({"replay": false})).await;
+    assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
+    let mut ws = connect(&second.base, &id).await.expect("the controller's socket");
+    assert_eq!(next(&mut ws).await["type"], "hello");
+    assert_eq!(next(&mut ws).await["type"], "observation");
+    drop(ws);
+    let v = second.wait_for(&path, 30, |v| v["status"] == "failed").await;
+    let reason = v["reason"].as_str().unwrap_or_default();
+    assert!(reason.contains("controller disconnected at step 0"), "{v}");
+    worker.stop();
+    second.stop();
+    first.stop();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_under_an_external_controller_whose_worker_dies_fails_and_the_controller_hears_it() {
+    use common::controller::{command, connect, external_doc, next, schedule, send};
+    let Some(svc) = services("controller_lost") else { return };
+    let api = svc.node("api", &[]);
+    let doomed = svc.node("worker", &["--workers", "1"]);
+    let id = api.created("/api/v1/sessions", &external_doc(json!({}))).await;
+    let mut ws = connect(&api.base, &id).await.expect("the controller's socket");
+    assert_eq!(next(&mut ws).await["type"], "hello");
+    let ol = schedule();
+    for _ in 0..3 {
+        let m = next(&mut ws).await;
+        assert_eq!(m["type"], "observation", "{m}");
+        send(&mut ws, command(&ol, m["step"].as_u64().unwrap(), m["t_s"].as_f64().unwrap())).await;
+    }
+    assert_eq!(next(&mut ws).await["type"], "observation");
+    doomed.kill_9();
+    // Its message goes to the next worker after the ack wait, which does not run it again.
+    let heir = svc.node("worker", &["--workers", "1"]);
+    let end = loop {
+        let m = tokio::time::timeout(Duration::from_secs(30), next(&mut ws)).await.unwrap();
+        if m["type"] == "end" {
+            break m;
+        }
+    };
+    assert_eq!(end["status"], "failed", "{end}");
+    let reason = end["reason"].as_str().unwrap_or_default();
+    assert!(reason.contains("does not move to another worker"), "{end}");
+    let v = api.json(&format!("/api/v1/sessions/{id}")).await;
+    assert_eq!(v["status"], "failed", "{v}");
+    heir.stop();
+    api.stop();
+}

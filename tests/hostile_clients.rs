@@ -471,7 +471,9 @@ async fn a_cross_site_text_plain_post_is_refused() {
     let list: Value =
         s.http.get(s.url("/api/v1/sessions")).send().await.unwrap().json().await.unwrap();
     assert_eq!(list["total"], 1, "only the JSON submission exists: {list}");
-    assert_eq!(list["sessions"][0]["status"], "running", "{list}");
+    // Neither cancelled nor deleted (queued still, on a loaded machine, or running).
+    let status = list["sessions"][0]["status"].as_str().unwrap_or_default();
+    assert!(["queued", "running"].contains(&status), "{list}");
 }
 
 fn assert_problem_status((status, head, body): (u16, String, String), want: u16) -> Value {

@@ -706,7 +706,7 @@ fn the_cli_json_and_the_cluster_messages_keep_their_shape() {
         serde_json::from_slice(&serde_json::to_vec(message).unwrap()).unwrap()
     }
     let id = uuid::Uuid::new_v4();
-    golden.json("cluster.session-work", &[body(&SessionWork { id })]);
+    golden.json("cluster.session-work", &[body(&SessionWork { id, replay: false })]);
     let work = VariantWork { sweep: id, k: 3, max_steps: 1000, max_vehicles: 4 };
     golden.json("cluster.variant-work", &[body(&work)]);
     let controls = [

@@ -11,6 +11,7 @@ use crate::engine::{
     EndInfo, Executor, ExecutorStats, Registry, Session, Start, StoredRunning, SweepJob,
 };
 use crate::lifecycle::{SessionStatus, SweepStatus};
+use crate::sim::control::Control;
 use crate::store::{PgStore, RunStore, StoreError, StoredSession, StoredSweep};
 use async_nats::jetstream::consumer;
 use futures_util::StreamExt;
@@ -75,7 +76,7 @@ impl Broker {
 
     /// Publishes a session's work message (a re-run: after purging its old run's messages,
     /// which would replay into the new one).
-    fn publish_session(&self, id: Uuid, start: Start) -> Result<(), String> {
+    fn publish_session(&self, id: Uuid, start: Start, replay: bool) -> Result<(), String> {
         let conn = self.conn.clone();
         self.runtime.block_on(async move {
             if start == Start::Rerun {
@@ -89,7 +90,8 @@ impl Broker {
                 Start::New | Start::Follow => id.to_string(),
             };
             headers.insert("Nats-Msg-Id", msg_id.as_str());
-            let body = serde_json::to_vec(&SessionWork { id }).map_err(|e| e.to_string())?;
+            let body =
+                serde_json::to_vec(&SessionWork { id, replay }).map_err(|e| e.to_string())?;
             conn.js
                 .publish_with_headers(SESSION_WORK, headers, body.into())
                 .await
@@ -105,9 +107,11 @@ impl Broker {
         let (runs, session) = (self.conn.runs.clone(), session.clone());
         let registry = self.registry.clone();
         self.runtime.spawn(async move {
-            // Step 0 is in the log from admission; a redelivered run repeats the steps before
-            // the last applied, and so does a replay after a lost subscription.
-            let mut applied = 0u64;
+            // Step 0 is in the log from admission (not under external control, where frame 0
+            // waits for the first command); a redelivered run repeats the steps before the last
+            // applied, and so does a replay after a lost subscription.
+            let external = matches!(session.scenario.control, Control::External(_));
+            let mut applied = (!external).then_some(0u64);
             loop {
                 match follow_session(&runs, &registry, &session, &mut applied).await {
                     Ok(()) => return,
@@ -129,7 +133,7 @@ impl Executor for Broker {
     fn start_session(&self, session: &Arc<Session>, start: Start) -> Result<(), String> {
         session.drop_world();
         if start != Start::Follow {
-            self.publish_session(session.id, start)
+            self.publish_session(session.id, start, session.replays())
                 .map_err(|e| format!("the broker refused it: {e}"))?;
         }
         self.follow(session);
@@ -222,11 +226,7 @@ impl Executor for Broker {
     }
 
     fn command_taken(&self, _session: &Arc<Session>) {
-        // Never called: no controller attaches on an API node (`relays_controllers`).
-    }
-
-    fn relays_controllers(&self) -> bool {
-        false
+        // Never called: controllers attach on the worker (`controller_relay`).
     }
 
     fn restart_wait(&self, _session: &Arc<Session>, _due: std::time::Instant) {
@@ -303,7 +303,7 @@ async fn follow_session(
     runs: &async_nats::jetstream::stream::Stream,
     registry: &Arc<Registry>,
     session: &Arc<Session>,
-    applied: &mut u64,
+    applied: &mut Option<u64>,
 ) -> Result<(), super::BrokerError> {
     let consumer = runs
         .create_consumer(consumer::pull::OrderedConfig {
@@ -338,10 +338,10 @@ async fn follow_session(
                             .and_then(|h| h.get(STEP_HEADER))
                             .and_then(|v| v.as_str().parse::<u64>().ok())
                             .unwrap_or(0);
-                        if step > *applied {
+                        if applied.is_none_or(|a| step > a) {
                             let batch = codec::decode_batch(&message.payload, *applied)?;
                             session.follow_append(batch, step);
-                            *applied = step;
+                            *applied = Some(step);
                         }
                     }
                     "end" => {

@@ -23,6 +23,9 @@ pub const MAX_BATCH_FRAMES: usize = 200;
 pub struct SessionWork {
     /// Session id (its document is in the store).
     pub id: Uuid,
+    /// A rerun under external control that replays the command log the store keeps for it.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub replay: bool,
 }
 
 /// A sweep variant to run.
@@ -126,8 +129,8 @@ pub fn encode_batch(entries: &[Entry]) -> Vec<u8> {
 }
 
 /// Decodes a batch body into entries in log order (each frame, then the events of its step),
-/// keeping only steps after `after`.
-pub(crate) fn decode_batch(body: &[u8], after: u64) -> Result<Vec<Pending>, String> {
+/// keeping only steps after `after` (every step with `None`: nothing applied yet).
+pub(crate) fn decode_batch(body: &[u8], after: Option<u64>) -> Result<Vec<Pending>, String> {
     let len = body.get(..4).ok_or("batch shorter than its header")?;
     let len = u32::from_le_bytes([len[0], len[1], len[2], len[3]]) as usize;
     let blob = body.get(4..4 + len).ok_or("batch shorter than its frames")?;
@@ -136,8 +139,9 @@ pub(crate) fn decode_batch(body: &[u8], after: u64) -> Result<Vec<Pending>, Stri
     let events = std::str::from_utf8(&body[4 + len..]).map_err(|e| format!("batch events: {e}"))?;
     let events = records::events_from_json(events).map_err(|e| format!("batch events: {e}"))?;
     let mut out = Vec::with_capacity(frames.len() + events.len());
-    let mut events = events.into_iter().filter(|e| e.step > after).peekable();
-    for frame in frames.into_iter().filter(|f| f.step > after) {
+    let new = |step: u64| after.is_none_or(|a| step > a);
+    let mut events = events.into_iter().filter(|e| new(e.step)).peekable();
+    for frame in frames.into_iter().filter(|f| new(f.step)) {
         while let Some(e) = events.next_if(|e| e.step < frame.step) {
             out.push(Pending::Event(e));
         }
@@ -218,7 +222,7 @@ mod tests {
             assert!(
                 b.iter().filter(|e| matches!(e, Entry::Frame { .. })).count() <= MAX_BATCH_FRAMES
             );
-            decoded.extend(decode_batch(&encode_batch(b), 0).expect("decodes"));
+            decoded.extend(decode_batch(&encode_batch(b), Some(0)).expect("decodes"));
         }
         // Everything after step 0, in the same order, bit for bit.
         let want: Vec<&Entry> = entries
@@ -238,7 +242,7 @@ mod tests {
         }
         // A batch replayed after its steps were applied adds nothing.
         let last = last_step(batches[0]).expect("steps");
-        let again = decode_batch(&encode_batch(batches[0]), last).expect("decodes");
+        let again = decode_batch(&encode_batch(batches[0]), Some(last)).expect("decodes");
         assert!(again.is_empty());
     }
 }

@@ -17,18 +17,23 @@
 //! - **Control** (core NATS, `shoal.control.session.<id>`, `shoal.control.sweep.<id>`):
 //!   cancel, pause and resume reach whichever worker holds the work. Not yet-started variants
 //!   of a cancelled sweep are purged from the work stream.
+//! - **Controllers** (core NATS, `shoal.controller.<id>.…`, `controllers.rs`): an external
+//!   controller attached to any API node is relayed to the worker running its session, which
+//!   drives it as the embedded server does.
 //!
 //! The Debian `nats-server` 2.9 has streams and consumers but no key-value buckets; none are
 //! used. Sweep rows go to PostgreSQL (once per variant), where API nodes read them.
 
 pub mod api;
 pub mod codec;
+pub mod controllers;
 pub mod worker;
 
 use async_nats::jetstream::{self, consumer, stream};
 use std::time::Duration;
 
 pub use api::Broker;
+pub use controllers::ControllerRelay;
 
 /// Settings shared by API nodes and workers.
 #[derive(Debug, Clone)]

@@ -13,6 +13,7 @@
 use super::codec::{
     self, ControlMessage, RunEndMessage, RunStart, SessionWork, VariantWork, split_batches,
 };
+use super::controllers::{self, Replay};
 use super::{ClusterConfig, Connection, KIND_HEADER, STEP_HEADER, run_subject};
 use crate::engine::local::{LocalPool, VariantEnd, run_variant};
 use crate::engine::{
@@ -20,6 +21,7 @@ use crate::engine::{
     lock,
 };
 use crate::lifecycle::{SessionStatus, SweepStatus, from_unix_s};
+use crate::sim::control::Control;
 use crate::sim::scenario::{Limits, parse_scenario};
 use crate::sim::sweep::{Sweep, parse_sweep};
 use crate::store::{PgStore, RunEnd, RunStore, StoredRow};
@@ -77,6 +79,8 @@ struct Inner {
     metrics: WorkerMetrics,
     cancelled_sweeps: Mutex<HashSet<Uuid>>,
     plans: Mutex<HashMap<Uuid, Arc<Sweep>>>,
+    /// Takes the controllers relayed to its sessions.
+    controllers: controllers::WorkerSide,
 }
 
 impl Worker {
@@ -93,6 +97,8 @@ impl Worker {
         let max_running = engine.max_running.max(1);
         let registry = Arc::new(Registry::new(engine, None));
         let pool = LocalPool::start(registry.clone());
+        let controllers =
+            controllers::WorkerSide::new(conn.client.clone(), &registry, pool.clone());
         Ok(Self {
             inner: Arc::new(Inner {
                 conn,
@@ -105,6 +111,7 @@ impl Worker {
                 metrics: WorkerMetrics::default(),
                 cancelled_sweeps: Mutex::default(),
                 plans: Mutex::default(),
+                controllers,
             }),
         })
     }
@@ -126,10 +133,11 @@ impl Worker {
     }
 
     /// Admits a session its API node stored (nothing is written here) and starts it on the
-    /// pool, within the memory budget of this worker's registry.
-    fn admit(&self, identity: Identity) -> Result<Arc<Session>, SubmitError> {
+    /// pool, within the memory budget of this worker's registry, replaying `replay` if given.
+    fn admit(&self, identity: Identity, replay: Replay) -> Result<Arc<Session>, SubmitError> {
         let Inner { registry, pool, .. } = self.inner.as_ref();
-        registry.admit(identity, Admission::Stored, MemoryShare::WHOLE, pool.as_ref())
+        let (admission, share) = (Admission::Stored, MemoryShare::WHOLE);
+        registry.admit_replaying(identity, admission, share, pool.as_ref(), replay)
     }
 
     /// Pulls and runs work until `stop` resolves, then hands back what it holds (its
@@ -173,6 +181,7 @@ impl Worker {
             pool.stop_all(SessionStatus::Interrupted, "the worker is stopping")
         })
         .await;
+        inner.controllers.stopped();
         let all = u32::try_from(inner.max_running).unwrap_or(u32::MAX);
         let _ = tokio::time::timeout_at(deadline, slots.acquire_many(all)).await;
         control_task.abort();
@@ -291,6 +300,12 @@ impl Worker {
                 return self.fail_session(&message, id, format!("invalid scenario: {e}")).await;
             }
         };
+        let external = matches!(scenario.control, Control::External(_));
+        let to_replay = controllers::replay_for(&inner.store, id, external, &work, delivered);
+        let replay = match to_replay.await? {
+            Ok(replay) => replay,
+            Err(reason) => return self.fail_session(&message, id, reason).await,
+        };
         let identity = Identity {
             id,
             seq: inner.registry.next_seq(),
@@ -300,13 +315,16 @@ impl Worker {
             owner: stored.owner,
         };
         let me = self.clone();
-        let submitted = blocking(move || me.admit(identity)).await?;
+        let submitted = blocking(move || me.admit(identity, replay)).await?;
         let session = match submitted {
             Ok(s) => s,
             Err(SubmitError::ShuttingDown) => return self.hand_back(&message).await,
             Err(e) => return self.fail_session(&message, id, format!("refused: {e}")).await,
         };
         let log = session.log().ok_or("a new session without its log")?;
+        if external && !work.replay {
+            inner.controllers.serve(&session, &log);
+        }
         let started = crate::lifecycle::unix_now_s();
         let store = inner.store.clone();
         blocking(move || store.mark_running(&id, started)).await??;

@@ -3,7 +3,7 @@
 //! session *waits*: it keeps its running slot but sits on no worker and in no queue, only in
 //! the timer, which holds its deadline (now + `timeout_s`). The controller attached over
 //! `GET /sessions/{id}/control` is woken (`ControlPort::changed`), reads the observation
-//! ([`Engine::pending_observation`]) and answers; [`Engine::supply_command`] takes the command
+//! ([`Controllers::pending_observation`]) and answers; [`Controllers::supply`] takes the command
 //! under the session's lock (pure and cheap, no store), records the frame and the step's events
 //! as the chunk would have, and makes the session ready. At the deadline a worker holds the
 //! command (`on_timeout: hold`) or ends the session `failed`. A rerun of an ended session
@@ -11,7 +11,9 @@
 
 use super::Engine;
 use super::errors::ControlError;
+use super::executor::Executor;
 use super::log::Pending;
+use super::registry::Registry;
 use super::session::{Inner, Session};
 use crate::lifecycle::SessionStatus;
 use crate::sim::control::{CommandError, VehicleCommand};
@@ -108,9 +110,6 @@ pub enum AttachError {
     /// A controller is attached already.
     #[error("a controller is attached to this session already")]
     AlreadyAttached,
-    /// This server relays no controllers (cluster mode).
-    #[error("external controllers are not relayed in cluster mode")]
-    NotHere,
 }
 
 /// Records what taking (or holding, or replaying) a command made of the step: its frame if it
@@ -160,6 +159,19 @@ impl Session {
         })
     }
 
+    /// Cluster mode, on the API node: a controller is (or is no longer) linked to the worker
+    /// running the session (the view's `control.attached`).
+    pub(crate) fn set_relayed_attached(&self, attached: bool) {
+        if let Some(c) = self.lock().control.as_mut() {
+            c.attached = attached;
+        }
+    }
+
+    /// Whether it replays a stored command log (a rerun) instead of waiting for a controller.
+    pub(crate) fn replays(&self) -> bool {
+        self.lock().control.as_ref().is_some_and(|c| c.chunk.replay.is_some())
+    }
+
     /// Wakes on every command due (`None`: not under external control).
     pub fn control_changes(&self) -> Option<watch::Receiver<u64>> {
         self.control.as_ref().map(|p| p.changed.subscribe())
@@ -172,12 +184,22 @@ impl Session {
     }
 }
 
-impl Engine {
+/// What a controller's link does to a session: the engine's, or a cluster worker's over its
+/// own registry and pool. Cheap to clone.
+#[derive(Clone, Debug)]
+pub(crate) struct Controllers {
+    registry: Arc<Registry>,
+    executor: Arc<dyn Executor>,
+}
+
+impl Controllers {
+    /// The link of sessions that `executor` steps over `registry`.
+    pub fn new(registry: Arc<Registry>, executor: Arc<dyn Executor>) -> Self {
+        Self { registry, executor }
+    }
+
     /// Attaches a controller to a live session under external control. No store.
-    pub fn attach_controller(&self, session: &Arc<Session>) -> Result<(), AttachError> {
-        if !self.executor.relays_controllers() {
-            return Err(AttachError::NotHere);
-        }
+    pub fn attach(&self, session: &Arc<Session>) -> Result<(), AttachError> {
         let mut inner = session.lock();
         if inner.has_ended() {
             return Err(AttachError::Control(ControlError::Ended));
@@ -213,7 +235,7 @@ impl Engine {
 
     /// The controller's connection closed: a session still live ends `failed`. Writes the end
     /// through the store: call it off the async threads.
-    pub fn detach_controller(&self, session: &Arc<Session>) {
+    pub fn detach(&self, session: &Arc<Session>) {
         let mut inner = session.lock();
         let Some(c) = inner.control.as_mut() else { return };
         c.attached = false;
@@ -236,7 +258,7 @@ impl Engine {
     /// Takes the controller's command for `step`: refused (nothing changed) when no command
     /// is due, for another step, or the world refuses it; else the step's frame and events
     /// are recorded and the session steps on. Pure and cheap, no store.
-    pub fn supply_command(
+    pub fn supply(
         &self,
         session: &Arc<Session>,
         step: u64,
@@ -277,15 +299,25 @@ impl Engine {
         self.executor.command_taken(session);
         Ok(())
     }
+}
+
+impl Engine {
+    /// What controllers' links do to this engine's sessions (in cluster mode they step on
+    /// the workers, and the server relays controllers there instead).
+    pub(crate) fn controllers(&self) -> Controllers {
+        Controllers::new(self.registry.clone(), self.executor.clone())
+    }
 
     /// A session's stored command log (`None`: no such session or no log stored). Blocking
     /// I/O.
     pub fn commands(&self, session: &Session) -> Result<Option<Vec<CommandRecord>>, StoreError> {
         {
             let inner = session.lock();
-            if let Some(log) = inner.control.as_ref().and_then(|c| c.final_log.clone())
-                && inner.status.is_final()
-            {
+            if !inner.status.is_final() {
+                // The store may hold the previous run's log until this one ends.
+                return Ok(None);
+            }
+            if let Some(log) = inner.control.as_ref().and_then(|c| c.final_log.clone()) {
                 return Ok(Some(log.to_vec()));
             }
         }

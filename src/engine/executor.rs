@@ -99,12 +99,9 @@ pub(crate) trait Executor: Send + Sync + std::fmt::Debug {
     /// The queues now.
     fn stats(&self) -> ExecutorStats;
 
-    /// A waiting session's command was taken (`Engine::supply_command`): step it on. Never
+    /// A waiting session's command was taken (`Controllers::supply`): step it on. Never
     /// blocks.
     fn command_taken(&self, session: &Arc<Session>);
-
-    /// Whether controllers attach to sessions here (the local pool; not a cluster's broker).
-    fn relays_controllers(&self) -> bool;
 
     /// A controller attached while `session` waits: its wait restarts with deadline `due`
     /// (the attach timeout gives way to the command timeout). Never blocks.

@@ -15,7 +15,8 @@
 //! `store.rs` (the session map), `session.rs`, `log.rs`, `budget.rs` (the memory budget),
 //! `admission.rs`, `executor.rs` (the trait), `local/` (the pool), `followed.rs` (work that
 //! runs elsewhere, fed back), `durable.rs`, `recovery.rs` (start-up), `sweep_job.rs` (a
-//! sweep's state), `sweeps.rs` (sweeps' admission and control).
+//! sweep's state), `sweeps.rs` (sweeps' admission and control), `control.rs` (external
+//! controllers: what their links do to sessions).
 
 mod admission;
 mod budget;
@@ -38,6 +39,7 @@ pub(crate) use admission::Admission;
 pub use admission::estimate_log_bytes;
 pub use budget::MemoryShare;
 pub use config::EngineConfig;
+pub(crate) use control::Controllers;
 pub use control::{AttachError, ControlView};
 pub use errors::{ControlError, RerunError, SubmitError, SweepError, mib};
 pub(crate) use executor::{Executor, ExecutorStats, Start, StoredRunning};

@@ -144,6 +144,8 @@ pub struct AppState {
     pub auth: Option<Arc<auth::Auth>>,
     /// The `Host` names served.
     pub hosts: Arc<origin::HostPolicy>,
+    /// Cluster mode (an API node): how controllers reach the workers running their sessions.
+    pub controller_relay: Option<crate::cluster::ControllerRelay>,
 }
 
 impl AppState {
@@ -157,6 +159,7 @@ impl AppState {
             hosts,
             config: Arc::new(config),
             metrics: Arc::new(ServerMetrics::default()),
+            controller_relay: None,
             shutdown: Arc::new(watch::Sender::new(false)),
         }
     }
@@ -329,12 +332,14 @@ impl Server {
             Some(addr) => Some(TcpListener::bind(addr).await?),
             None => None,
         };
+        let mut controller_relay = None;
         let engine = match (&config.cluster, &config.data_dir) {
             (Some(cluster), _) => {
                 let (cluster, engine_config) = (cluster.clone(), config.engine.clone());
                 let conn = crate::cluster::Connection::open(&cluster)
                     .await
                     .map_err(|e| std::io::Error::other(format!("nats: {e}")))?;
+                controller_relay = Some(crate::cluster::ControllerRelay::new(conn.client.clone()));
                 let runtime = tokio::runtime::Handle::current();
                 tokio::task::spawn_blocking(move || -> Result<Engine, crate::store::StoreError> {
                     let store = Arc::new(crate::store::PgStore::connect(&cluster.database_url)?);
@@ -366,7 +371,8 @@ impl Server {
             }
         };
         let connections = connections_of(&config);
-        Ok(Self { listener, metrics_listener, connections, state: AppState::new(engine, config) })
+        let state = AppState { controller_relay, ..AppState::new(engine, config) };
+        Ok(Self { listener, metrics_listener, connections, state })
     }
 
     /// The bound address.

@@ -347,7 +347,8 @@ pub trait RunStore: Send + Sync + std::fmt::Debug {
     /// Records the end of a session with its run; returns once it is durable.
     fn finish(&self, id: &Uuid, end: &RunEnd<'_>) -> Result<(), StoreError>;
     /// Makes an ended session `queued` again (its old run is dropped), for a re-run. New
-    /// work, as `insert`.
+    /// work, as `insert`. Its command log stays until the new run's end replaces it: a
+    /// cluster's worker replays it from here.
     fn requeue(&self, id: &Uuid) -> Result<(), StoreError>;
     /// At start-up: marks sessions left `running` by the previous process as `interrupted`,
     /// then returns every session, oldest first; a row that does not read (an unknown status,

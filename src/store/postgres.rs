@@ -398,10 +398,6 @@ impl RunStore for PgStore {
                 .bind(&id)
                 .execute(&mut *tx)
                 .await?;
-            sqlx::query("DELETE FROM session_commands WHERE session_id = $1")
-                .bind(&id)
-                .execute(&mut *tx)
-                .await?;
             sqlx::query(
                 "UPDATE sessions SET status = 'queued', reason = NULL, step = 0,
                      started_unix_s = NULL, finished_unix_s = NULL, wall_s = NULL,

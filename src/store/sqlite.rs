@@ -436,7 +436,6 @@ impl RunStore for SqliteStore {
         self.write(|tx| {
             let id = id.to_string();
             tx.execute("DELETE FROM runs WHERE session_id = ?1", params![id])?;
-            tx.execute("DELETE FROM session_commands WHERE session_id = ?1", params![id])?;
             tx.execute(
                 "UPDATE sessions SET status = 'queued', reason = NULL, step = 0,
                      started_unix_s = NULL, finished_unix_s = NULL, wall_s = NULL,

@@ -6,6 +6,8 @@
 
 #![allow(dead_code)] // each test crate uses part of it
 
+pub mod controller;
+
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -214,10 +214,6 @@ impl Executor for LocalPool {
         self.scheduler.make_ready(session.clone());
     }
 
-    fn relays_controllers(&self) -> bool {
-        true
-    }
-
     fn restart_wait(&self, session: &Arc<Session>, due: std::time::Instant) {
         if let Some(port) = &session.control {
             let wait = port.next_wait();
