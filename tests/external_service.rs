@@ -278,3 +278,18 @@ async fn on_timeout_hold_keeps_the_command_and_completes() {
     }
     assert_eq!(n_held, 3, "command_held events on the stream");
 }
+
+#[tokio::test]
+async fn a_service_sweep_of_an_external_scenario_is_refused_with_its_path() {
+    let tmp = temp_dir("sweep");
+    let served = server(&tmp.as_path().join("data"));
+    let sweep = json!({"base": external_doc(json!({})),
+                       "vary": [{"path": "duration_s", "values": [5.0, 6.0]}]});
+    let r = served.post("/api/v1/sweeps", &sweep).await;
+    assert_eq!(r.status(), 422);
+    let p: Value = r.json().await.unwrap();
+    assert_eq!(p["errors"][0]["path"], "base.control.kind", "{p}");
+    assert!(p["errors"][0]["message"].as_str().unwrap().contains("--controller"), "{p}");
+    let listed: Value = served.get("/api/v1/sweeps").await.json().await.unwrap();
+    assert_eq!(listed["sweeps"], json!([]), "nothing was admitted: {listed}");
+}

@@ -122,7 +122,17 @@ fn parse_body(
         return Err(ApiError::BadRequest(format!("the body is not JSON: {e}")));
     }
     let doc = parse_sweep(text).map_err(ApiError::InvalidSweep)?;
-    Sweep::new(doc, limits, max_variants).map_err(ApiError::InvalidSweep)
+    let sweep = Sweep::new(doc, limits, max_variants).map_err(ApiError::InvalidSweep)?;
+    // No controller can attach to a variant: each would wait out its attach timeout and fail.
+    if sweep.base().pointer("/control/kind").and_then(serde_json::Value::as_str) == Some("external")
+    {
+        return Err(ApiError::InvalidSweep(crate::sim::scenario::ScenarioError::single(
+            "base.control.kind",
+            "a sweep on the service cannot fly an external controller (no controller attaches to \
+             a variant): run it with `shoal sweep FILE --controller CMD`",
+        )));
+    }
+    Ok(sweep)
 }
 
 /// The caller's cap on variants of their live sweeps together.

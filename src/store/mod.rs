@@ -243,7 +243,7 @@ pub struct RunEnd<'a> {
     /// The recorded frames, as [`codec::encode`] writes them.
     pub trajectory: Vec<u8>,
     /// Under external control, the command log ([`records::commands_json`]), written in the
-    /// same transaction.
+    /// same transaction; `None` drops a log a previous run of the session left.
     pub commands_json: Option<String>,
 }
 

@@ -375,15 +375,24 @@ impl RunStore for PgStore {
             .bind(run.3)
             .execute(&mut *tx)
             .await?;
-            if let Some(body) = commands {
-                sqlx::query(
-                    "INSERT INTO session_commands (session_id, body) VALUES ($1, $2)
-                     ON CONFLICT (session_id) DO UPDATE SET body = $2",
-                )
-                .bind(&id)
-                .bind(body)
-                .execute(&mut *tx)
-                .await?;
+            // A run without a log drops the previous run's (kept through the rerun's requeue).
+            match commands {
+                Some(body) => {
+                    sqlx::query(
+                        "INSERT INTO session_commands (session_id, body) VALUES ($1, $2)
+                         ON CONFLICT (session_id) DO UPDATE SET body = $2",
+                    )
+                    .bind(&id)
+                    .bind(body)
+                    .execute(&mut *tx)
+                    .await?;
+                }
+                None => {
+                    sqlx::query("DELETE FROM session_commands WHERE session_id = $1")
+                        .bind(&id)
+                        .execute(&mut *tx)
+                        .await?;
+                }
             }
             tx.commit().await
         })

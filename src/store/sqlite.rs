@@ -420,12 +420,15 @@ impl RunStore for SqliteStore {
                     end.events_dropped as i64
                 ],
             )?;
-            if let Some(body) = &end.commands_json {
-                tx.execute(
+            // A run without a log drops the previous run's (kept through the rerun's requeue).
+            match &end.commands_json {
+                Some(body) => tx.execute(
                     "INSERT OR REPLACE INTO session_commands (session_id, body) VALUES (?1, ?2)",
                     params![id, body],
-                )?;
-            }
+                )?,
+                None => tx
+                    .execute("DELETE FROM session_commands WHERE session_id = ?1", params![id])?,
+            };
             history(tx, &id, end.status, end.step)?;
             Ok(())
         })
