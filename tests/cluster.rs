@@ -249,6 +249,7 @@ async fn a_killed_worker_loses_nothing_and_the_results_are_the_single_node_ones(
         assert!(Instant::now() < deadline, "worker A never held a session mid-sweep");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
+    let a_running_before = a.counter("shoal_worker_sessions_running").await;
     let a_ended_before = a.counter("shoal_worker_sessions_ended_total").await;
     a.kill_9();
 
@@ -262,9 +263,16 @@ async fn a_killed_worker_loses_nothing_and_the_results_are_the_single_node_ones(
         assert!(steps.windows(2).all(|w| w[0] < w[1]), "session {id}: steps out of order");
         assert_eq!(steps.len() as f64, expected_frames, "session {id}: every frame once");
     }
-    // The sessions A held were redelivered to B and run there.
+    // The sessions A held were redelivered to B and run there. A may still have ended some
+    // of the `a_running_before` it held between the counters' read and the kill (seen on a
+    // loaded machine): each of those ended on A, uncounted here, and not again on B.
     let b_ended = b.counter("shoal_worker_sessions_ended_total").await;
-    assert_eq!(b_ended + a_ended_before, 10.0, "every session ended once on a live worker");
+    let counted = b_ended + a_ended_before;
+    assert!(
+        counted <= 10.0 && counted >= 10.0 - a_running_before,
+        "every session ended once on a live worker: {b_ended} on B, {a_ended_before} on A \
+         before the kill, {a_running_before} running on A then"
+    );
 
     let info = api
         .wait_for(&format!("/api/v1/sweeps/{sweep_id}"), 180, |v| v["status"] == "completed")

@@ -560,9 +560,33 @@ fn cases() -> Vec<Case> {
         ),
         case(
             "unknown field in the current",
-            Edit(|d| set(d, "/disturbances/current/speed_mps", json!(1))),
+            Edit(|d| set(d, "/disturbances/current/speed_knots", json!(1))),
+            "disturbances.current.speed_knots",
+            "unknown field `speed_knots`",
+        ),
+        case(
+            "a current speed without its direction",
+            Edit(|d| set(d, "/disturbances/current/speed_mps", json!(0.3))),
+            "disturbances.current.direction_deg",
+            "is required with speed_mps",
+        ),
+        case(
+            "a negative current speed",
+            Edit(|d| {
+                set(d, "/disturbances/current/speed_mps", json!(-0.3));
+                set(d, "/disturbances/current/direction_deg", json!(90));
+            }),
             "disturbances.current.speed_mps",
-            "unknown field `speed_mps`",
+            "must be a finite number ≥ 0, got -0.3",
+        ),
+        case(
+            "an unknown velocity source",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/control/velocity_source", json!("dvl"));
+            }),
+            "control.velocity_source",
+            "unknown variant `dvl`",
         ),
         case(
             "seed is negative",

@@ -30,7 +30,7 @@
 
 use super::potential::Potential;
 use crate::sim::model::{Actuators, EulerTrig, Plant, VehicleState};
-use nalgebra::Vector3;
+use nalgebra::{Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 /// `"control": {"kind": "formation", ...}`.
@@ -64,6 +64,34 @@ pub struct Formation {
     /// Assumption 3's trigger; absent: off.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trapped: Option<TrappedRule>,
+    /// Which velocity the model terms of the law are evaluated with, in a current.
+    /// Default `water`. Identical in still water.
+    #[serde(default, skip_serializing_if = "VelocitySource::is_default")]
+    pub velocity_source: VelocitySource,
+}
+
+/// `control.velocity_source`: what the law knows of the vehicle's velocity through the water
+/// ν_r, which its hydrodynamic terms need (`docs/currents.md`). The kinematic terms (Eq. 3's
+/// u_l, θ_l, ψ_l and ė) always use the velocity over ground ν (bottom lock).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VelocitySource {
+    /// The model terms at ν over ground, as if the water were still (the paper; fails to
+    /// converge in a steady current, kept for comparison).
+    Ground,
+    /// The model terms at the true ν_r (a DVL in water track beside bottom lock: a REMUS 100
+    /// measures both). The default.
+    #[default]
+    Water,
+    /// The model terms at ν − [Rᵀ v̂_c; 0], v̂_c from the vehicle's current observer
+    /// (`world::current_observer`).
+    Estimated,
+}
+
+impl VelocitySource {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 fn default_u_min() -> Option<f64> {
@@ -82,6 +110,7 @@ impl Default for Formation {
             derivatives: Derivatives::default(),
             command_filter: FilterSpec::default(),
             trapped: None,
+            velocity_source: VelocitySource::default(),
         }
     }
 }
@@ -433,6 +462,9 @@ pub struct LawConfig<'a> {
 /// `obstacle_points` are the closest points P_iq of the obstacles in Ω_i.
 /// `trig` holds the sines and cosines of the state's Euler angles (shared with the caller's
 /// sonar and with the drift).
+///
+/// `nu_r`: the vehicle's velocity through the water as the controller knows it, in a current
+/// (`None`: still water, ν_r = ν). `state.nu` is always the velocity over ground.
 pub fn evaluate(
     cfg: &LawConfig<'_>,
     plant: &Plant,
@@ -440,6 +472,7 @@ pub fn evaluate(
     trig: &EulerTrig,
     leader: &LeaderMotion,
     obstacle_points: &[Vector3<f64>],
+    nu_r: Option<&Vector6<f64>>,
 ) -> LawEval {
     let g = &cfg.gains;
     let (eta, nu) = (&state.eta, &state.nu);
@@ -533,7 +566,10 @@ pub fn evaluate(
 
     // Eq. (19): thrust. f_ul = (u f_u + v f_v + w f_w)/u_l (misprint fix 4); the input gain
     // is b_u cos θ_a cos ψ_a = b_u u/u_l.
-    let drift0 = plant.drift_without_thrust_trig(state, trig);
+    let drift0 = match nu_r {
+        None => plant.drift_without_thrust_trig(state, trig),
+        Some(nu_r) => ground_drift_in_current(plant, state, trig, nu_r),
+    };
     let u_l_safe = u_l.max(RANGE_FLOOR_M);
     let f_ul = (u * drift0[0] + v * drift0[1] + w * drift0[2]) / u_l_safe;
     let b_ul = plant.b_u() * u / u_l_safe;
@@ -596,16 +632,40 @@ pub fn evaluate(
     }
 }
 
-/// Eqs. (27), (28): the fin angles that give q̇ = α̇_q + g_q and ṙ = ṙ_ref + g_r, before the fin
-/// limit: b_q(u) δs = α̇_q − f_q + g_q, b_r(u) δr = ṙ_ref − f_r + g_r.
-pub fn fin_command(
+/// In a current: d/dt of the velocity over ground ν = ν_r + [v_c^b; 0] with the fins and the
+/// thrust at zero, where the forces act on ν_r. For v_c constant in NED, v_c^b = Rᵀ v_c turns
+/// with the body, d/dt v_c^b = −ω × v_c^b, so v̇ = v̇_r − ω × v_c^b and ω̇ = ω̇_r; v_c^b is
+/// read off as v − v_r (the current is irrotational: ω_r = ω). The thrust and fin columns are
+/// unchanged (they act on ν̇_r = ν̇ + ω × v_c^b alike). `docs/currents.md`.
+fn ground_drift_in_current(
     plant: &Plant,
     state: &VehicleState,
+    trig: &EulerTrig,
+    nu_r: &Vector6<f64>,
+) -> Vector6<f64> {
+    let through_water = VehicleState { eta: state.eta, nu: *nu_r };
+    let mut d = plant.drift_without_thrust_trig(&through_water, trig);
+    let nu = &state.nu;
+    let v_c_body = Vector3::new(nu[0] - nu_r[0], nu[1] - nu_r[1], nu[2] - nu_r[2]);
+    let omega = Vector3::new(nu[3], nu[4], nu[5]);
+    let turn = omega.cross(&v_c_body);
+    for k in 0..3 {
+        d[k] -= turn[k];
+    }
+    d
+}
+
+/// Eqs. (27), (28): the fin angles that give q̇ = α̇_q + g_q and ṙ = ṙ_ref + g_r, before the fin
+/// limit: b_q(u) δs = α̇_q − f_q + g_q, b_r(u) δr = ṙ_ref − f_r + g_r. The fins' lift goes with
+/// the speed through the water: `u_r_mps` (ν's surge in still water).
+pub fn fin_command(
+    plant: &Plant,
+    u_r_mps: f64,
     eval: &LawEval,
     alpha_q_dot: f64,
     r_ref_dot: f64,
 ) -> Actuators {
-    let (b_q, b_r) = plant.fin_gains(state.nu[0]);
+    let (b_q, b_r) = plant.fin_gains(u_r_mps);
     Actuators {
         thrust_n: eval.thrust_wanted_n,
         stern_rad: finite_or_zero((alpha_q_dot - eval.f_q + eval.g_q) / b_q),
@@ -640,6 +700,43 @@ mod tests {
         assert_eq!(g.gamma_theta, 125.0);
         assert_eq!(g.c_m, 3.0);
         assert_eq!(Gains::default().scaled(1.0), Gains::default());
+    }
+
+    /// The ground-velocity derivative in a current against a central difference of
+    /// ν(t) = ν_r(t) + [Rᵀ(t) v_c; 0] along the plant's own motion through the water (fins and
+    /// thrust at zero), on a turning, pitching, rolling state: the −ω × v_c^b term is what
+    /// makes them agree (without it they differ by |ω| |v_c| ≈ 0.05 m/s²).
+    #[test]
+    fn the_ground_drift_in_a_current_is_the_derivative_of_the_ground_velocity() {
+        use crate::sim::model::{PlantKind, VehicleModel, VehicleParams};
+        let plant =
+            Plant::new(VehicleModel::new(VehicleParams::remus100()).unwrap(), PlantKind::SixDof);
+        let v_c = Vector3::new(0.2, -0.3, 0.05);
+        let eta = Vector6::new(3.0, -2.0, 10.0, 0.1, -0.2, 0.7);
+        let nu_r = Vector6::new(1.4, 0.1, -0.05, 0.02, 0.08, -0.15);
+        let ground = |eta: &Vector6<f64>, nu_r: &Vector6<f64>| {
+            let c_b = EulerTrig::of(eta).rotation().transpose() * v_c;
+            let mut nu = *nu_r;
+            for k in 0..3 {
+                nu[k] += c_b[k];
+            }
+            nu
+        };
+        let still = Actuators::default();
+        let h = 1e-5;
+        let moved = |sign: f64| {
+            let x = plant.state_dot(&VehicleState { eta, nu: nu_r }, &still);
+            // η̇ = J(η) ν_r + [v_c; 0]: only the attitude matters for Rᵀ, and it moves with ω.
+            (eta + x.eta * (sign * h), nu_r + x.nu * (sign * h))
+        };
+        let ((ep, np), (em, nm)) = (moved(1.0), moved(-1.0));
+        let numeric = (ground(&ep, &np) - ground(&em, &nm)) / (2.0 * h);
+        let state = VehicleState { eta, nu: ground(&eta, &nu_r) };
+        let trig = EulerTrig::of(&eta);
+        let exact = ground_drift_in_current(&plant, &state, &trig, &nu_r);
+        assert!((exact - numeric).amax() < 1e-8, "{exact} vs {numeric}");
+        let naive = plant.drift_without_thrust_trig(&VehicleState { eta, nu: nu_r }, &trig);
+        assert!((naive - numeric).amax() > 1e-2, "the rotation term matters here");
     }
 
     #[test]

@@ -105,7 +105,7 @@ pub struct Current {
 impl Current {
     /// The current of `spec` at t = 0, for steps of `dt_s`, its random part from `seed`.
     pub(crate) fn new(spec: &CurrentSpec, dt_s: f64, seed: u64) -> Self {
-        let mean_mps = Vector3::from(spec.velocity_mps);
+        let mean_mps = Vector3::from(spec.mean_mps());
         let random = spec
             .random
             .as_ref()
@@ -234,7 +234,7 @@ mod tests {
 
     #[test]
     fn a_constant_current_is_constant_and_displaces_the_water() {
-        let spec = CurrentSpec { velocity_mps: [0.5, -0.2, 0.0], random: None };
+        let spec = CurrentSpec { velocity_mps: [0.5, -0.2, 0.0], ..CurrentSpec::default() };
         let mut c = Current::new(&spec, 0.01, 3);
         for _ in 0..1000 {
             c.advance(0.01);
@@ -248,6 +248,7 @@ mod tests {
         let spec = CurrentSpec {
             velocity_mps: [0.0; 3],
             random: Some(RandomCurrentSpec { std_mps: [0.1, 0.1, 0.0], time_constant_s: 5.0 }),
+            ..CurrentSpec::default()
         };
         let run = |seed| {
             let mut c = Current::new(&spec, 0.1, seed);
@@ -261,5 +262,21 @@ mod tests {
         assert_eq!(run(1), run(1));
         assert_ne!(run(1), run(2));
         assert!(run(1).iter().all(|v| v.z == 0.0), "σ = 0 on an axis keeps it still");
+    }
+
+    #[test]
+    fn speed_and_direction_add_a_horizontal_current() {
+        let spec = CurrentSpec {
+            velocity_mps: [0.0, 0.0, 0.1],
+            speed_mps: Some(0.3),
+            direction_deg: Some(90.0),
+            ..CurrentSpec::default()
+        };
+        let v = spec.mean_mps();
+        assert!(v[0].abs() < 1e-15 && (v[1] - 0.3).abs() < 1e-15 && v[2] == 0.1, "{v:?}");
+        let spec = CurrentSpec { speed_mps: Some(0.2), direction_deg: Some(225.0), ..spec };
+        let v = spec.mean_mps();
+        let h = 0.2 / 2f64.sqrt();
+        assert!((v[0] + h).abs() < 1e-15 && (v[1] + h).abs() < 1e-15, "{v:?}");
     }
 }

@@ -67,9 +67,30 @@ pub struct CurrentSpec {
     /// Mean current (north, east, down) [m/s], NED. Default 0.
     #[serde(default)]
     pub velocity_mps: [f64; 3],
+    /// A horizontal mean current by speed [m/s], ≥ 0, added to `velocity_mps`; with
+    /// `direction_deg`. Absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed_mps: Option<f64>,
+    /// The direction that current flows toward [deg], clockwise from north (90: toward east).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub direction_deg: Option<f64>,
     /// Slowly varying random part; absent: constant current.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub random: Option<RandomCurrentSpec>,
+}
+
+impl CurrentSpec {
+    /// The mean current v̄_c [m/s], NED: `velocity_mps` plus the horizontal
+    /// `speed_mps` · (cos, sin, 0)(`direction_deg`).
+    pub fn mean_mps(&self) -> [f64; 3] {
+        let mut v = self.velocity_mps;
+        if let (Some(speed), Some(direction)) = (self.speed_mps, self.direction_deg) {
+            let (s, c) = direction.to_radians().sin_cos();
+            v[0] += speed * c;
+            v[1] += speed * s;
+        }
+        v
+    }
 }
 
 /// `disturbances.current.random`: a first-order Gauss–Markov process per NED axis.

@@ -208,6 +208,30 @@ fn check_disturbances(c: &mut Checker, d: &Disturbances, s: &Scenario, dt_ok: bo
     };
     if let Some(cur) = &d.current {
         c.finite3("disturbances.current.velocity_mps", &cur.velocity_mps);
+        match (cur.speed_mps, cur.direction_deg) {
+            (None, None) => {}
+            (Some(speed), Some(direction)) => {
+                if !(speed.is_finite() && speed >= 0.0) {
+                    c.err(
+                        "disturbances.current.speed_mps",
+                        format!("must be a finite number ≥ 0, got {speed}"),
+                    );
+                }
+                if !direction.is_finite() {
+                    c.err(
+                        "disturbances.current.direction_deg",
+                        format!("must be a finite number, got {direction}"),
+                    );
+                }
+            }
+            (Some(_), None) => c.err(
+                "disturbances.current.direction_deg",
+                "is required with speed_mps (degrees clockwise from north, toward which it flows)",
+            ),
+            (None, Some(_)) => {
+                c.err("disturbances.current.speed_mps", "is required with direction_deg")
+            }
+        }
         if let Some(r) = &cur.random {
             nonnegative3(c, "disturbances.current.random.std_mps", &r.std_mps);
             c.positive("disturbances.current.random.time_constant_s", r.time_constant_s);

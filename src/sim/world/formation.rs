@@ -3,13 +3,14 @@
 //! is `control::formation`; this module feeds it leaders, obstacles and time.
 
 use super::FormationFrame;
+use super::current_observer::CurrentObserver;
 use super::events::{Event, EventKind};
 use super::external::LeaderObservation;
 use super::obstacles::{Obstacle, Sonar};
 use super::structure::VirtualStructure;
 use crate::sim::control::CommandFilter;
 use crate::sim::control::formation::{
-    Derivatives, Formation, LawConfig, LawEval, LeaderMotion, evaluate, fin_command,
+    Derivatives, Formation, LawConfig, LawEval, LeaderMotion, VelocitySource, evaluate, fin_command,
 };
 use crate::sim::disturbance::Navigation;
 use crate::sim::disturbance::link::AcousticLink;
@@ -30,6 +31,8 @@ struct VehicleControl {
     trapped: bool,
     /// Since when the trapped condition has held [s].
     trapped_since_s: Option<f64>,
+    /// The current observer (`velocity_source: estimated` only).
+    observer: CurrentObserver,
 }
 
 /// The formation controller of a world.
@@ -80,6 +83,7 @@ impl FormationRun {
             clamp_active: false,
             trapped: false,
             trapped_since_s: None,
+            observer: CurrentObserver::default(),
         };
         let n_obstacles = obstacles.len();
         Self {
@@ -155,9 +159,17 @@ impl FormationRun {
         &self.clearances
     }
 
+    /// Vehicle `i`'s current estimate v̂_c [m/s], NED; `None` unless `velocity_source` is
+    /// `estimated`.
+    pub(super) fn estimated_current_mps(&self, i: usize) -> Option<Vector3<f64>> {
+        (self.spec.velocity_source == VelocitySource::Estimated)
+            .then(|| self.vehicles[i].observer.current_mps())
+    }
+
     /// Computes vehicle `i`'s command at `t_s` and advances its filters past it; `trig` is the
     /// trig of `state`'s attitude, `water_m` the current's displacement D(t) (for dead
-    /// reckoning through the water).
+    /// reckoning through the water), `nu_r` its true velocity through the water in a current
+    /// (`None`: still water), `held` the command in force over the last step.
     ///
     /// With an acoustic link the law runs on the perceived leader and position (module
     /// `disturbance::link`), while the frame it returns holds the law evaluated at the true
@@ -175,9 +187,20 @@ impl FormationRun {
         step: u64,
         t_s: f64,
         water_m: &Vector3<f64>,
+        nu_r: Option<&Vector6<f64>>,
+        held: &Actuators,
         events: &mut Vec<Event>,
     ) -> VehicleUpdate {
         let leader = self.structure.leader(i, t_s);
+        // What the law knows of the velocity through the water (`docs/currents.md`).
+        let known_nu_r = match self.spec.velocity_source {
+            VelocitySource::Ground => None,
+            VelocitySource::Water => nu_r.copied(),
+            VelocitySource::Estimated => {
+                Some(self.vehicles[i].observer.update(plant, state, trig, held, self.dt_s))
+            }
+        };
+        let known_nu_r = known_nu_r.as_ref();
         let p = Vector3::new(state.eta[0], state.eta[1], state.eta[2]);
         let r_nb = trig.rotation();
         let push =
@@ -214,11 +237,13 @@ impl FormationRun {
         let trapped = vc.trapped;
         // With a link, the law acts on what the vehicle knows, and the frame gets the truth.
         let eval = if self.link.is_some() {
-            self.evaluate_perceived(i, plant, state, trig, step, t_s, &leader, water_m)
+            let water = (water_m, known_nu_r);
+            self.evaluate_perceived(i, plant, state, trig, step, t_s, &leader, water)
         } else {
             let cfg = self.config(&leader, trapped);
-            evaluate(&cfg, plant, state, trig, &leader, &self.points)
+            evaluate(&cfg, plant, state, trig, &leader, &self.points, known_nu_r)
         };
+        let u_r_mps = known_nu_r.map_or(state.nu[0], |nu_r| nu_r[0]);
 
         let wanted = match self.spec.derivatives {
             // Assumption 3: the vessel sets u^D = 0 for a trapped vehicle and takes it over (a new
@@ -239,7 +264,7 @@ impl FormationRun {
                 let (aq, rr) = (fq.derivative(), fr.derivative());
                 fq.advance(eval.alpha_q);
                 fr.advance(eval.r_ref);
-                fin_command(plant, state, &eval, aq, rr)
+                fin_command(plant, u_r_mps, &eval, aq, rr)
             }
             Derivatives::Differentiated => {
                 self.differentiated(i, plant, state, t_s, &eval, trapped)
@@ -280,7 +305,7 @@ impl FormationRun {
     /// The law on vehicle `i`'s perceived data (held leader, position estimate p̂ = p + δ,
     /// sonar points moved by δ: the sonar measures relative to the vehicle), and on the truth.
     /// Returns the former and keeps the latter in `self.truth`. Out of line: the link-free
-    /// update stays as compact as it was.
+    /// update stays as compact as it was. `water`: D(t) and the ν_r the law knows.
     #[inline(never)]
     #[allow(clippy::too_many_arguments, reason = "`update`'s inputs, passed on as they are")]
     fn evaluate_perceived(
@@ -292,7 +317,7 @@ impl FormationRun {
         step: u64,
         t_s: f64,
         leader: &LeaderMotion,
-        water_m: &Vector3<f64>,
+        (water_m, nu_r): (&Vector3<f64>, Option<&Vector6<f64>>),
     ) -> LawEval {
         let p = Vector3::new(state.eta[0], state.eta[1], state.eta[2]);
         let link = self.link.as_mut().expect("called with a link");
@@ -305,8 +330,8 @@ impl FormationRun {
         self.nav_points.extend(self.points.iter().map(|q| q + delta));
         let trapped = self.vehicles[i].trapped;
         let cfg = self.config(&nav_leader, trapped);
-        let eval = evaluate(&cfg, plant, &nav_state, trig, &nav_leader, &self.nav_points);
-        self.truth = evaluate(&cfg, plant, state, trig, leader, &self.points);
+        let eval = evaluate(&cfg, plant, &nav_state, trig, &nav_leader, &self.nav_points, nu_r);
+        self.truth = evaluate(&cfg, plant, state, trig, leader, &self.points, nu_r);
         eval
     }
 
@@ -324,7 +349,8 @@ impl FormationRun {
 
     /// Verification mode: α̇_q and ṙ_ref as directional derivatives of (α_q, r_ref)(x, t)
     /// along ẋ, which is affine in the fin angles, ẋ = ẋ₀ + c_s δs + c_r δr; Eqs. (27)–(28) are
-    /// then a 2×2 linear system in (δs, δr), solved exactly.
+    /// then a 2×2 linear system in (δs, δr), solved exactly. Still water only: ẋ is the
+    /// still-water plant's (`velocity_source` does not apply).
     fn differentiated(
         &self,
         i: usize,
@@ -346,7 +372,8 @@ impl FormationRun {
                 .map(|(_, o)| o.closest(&p).point)
                 .collect();
             let trig = EulerTrig::of(&s.eta);
-            let e = evaluate(&self.config(&leader, trapped), plant, s, &trig, &leader, &points);
+            let cfg = self.config(&leader, trapped);
+            let e = evaluate(&cfg, plant, s, &trig, &leader, &points, None);
             Vector2::new(e.alpha_q, e.r_ref)
         };
         let h = DIFFERENTIATION_STEP_S;

@@ -1,6 +1,7 @@
 //! A formation of vehicles stepped in time: `World::step` is the one entry point every runner
 //! (CLI, service, sweep) uses, and everything they show comes out of it.
 
+mod current_observer;
 mod events;
 mod external;
 mod formation;
@@ -526,6 +527,15 @@ impl World {
         self.water.as_ref().map(|w| w.current.velocity_mps().into())
     }
 
+    /// Vehicle `vehicle`'s current estimate v̂_c [m/s], NED, under formation control with
+    /// `velocity_source: "estimated"` (`world::current_observer`); `None` otherwise.
+    pub fn estimated_current_mps(&self, vehicle: usize) -> Option<[f64; 3]> {
+        match &self.controller {
+            Controller::Formation(run) => run.estimated_current_mps(vehicle).map(Into::into),
+            _ => None,
+        }
+    }
+
     /// How vehicle `vehicle`'s controller last saw itself and its leader, when the
     /// disturbances make that differ from the truth (position fixes, acoustic link); `None`
     /// otherwise (and under open-loop control).
@@ -782,6 +792,7 @@ impl World {
                 for (vehicle, ((vf, plant), trig)) in
                     self.frame.vehicles.iter_mut().zip(&self.plants).zip(&self.trig).enumerate()
                 {
+                    let nu_r = self.water.as_ref().map(|w| &w.nu_r[vehicle]);
                     let update = run.update(
                         vehicle,
                         plant,
@@ -790,6 +801,8 @@ impl World {
                         step,
                         t_s,
                         &water_m,
+                        nu_r,
+                        &vf.command,
                         &mut self.events,
                     );
                     apply_command(
@@ -823,6 +836,7 @@ impl World {
                 {
                     match (out.observer.as_mut(), self.metrics.as_mut()) {
                         (Some(run), Some(metrics)) => {
+                            let nu_r = self.water.as_ref().map(|w| &w.nu_r[vehicle]);
                             let update = run.update(
                                 vehicle,
                                 plant,
@@ -831,6 +845,8 @@ impl World {
                                 step,
                                 t_s,
                                 &water_m,
+                                nu_r,
+                                &vf.command,
                                 &mut scratch,
                             );
                             metrics.observe(
