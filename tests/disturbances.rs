@@ -319,13 +319,20 @@ fn the_link_delivers_samples_late_and_held() {
 /// Final true |range error| over the last 50 s of paper-no-obstacles, the worst vehicle, for
 /// a link of period `period_s` and latency `latency_s` (`None`: no link).
 fn final_range_error(link: Option<(f64, f64)>) -> f64 {
+    final_range_error_predicted(link, "none")
+}
+
+/// [`final_range_error`] with `control.leader_prediction` = `prediction`.
+fn final_range_error_predicted(link: Option<(f64, f64)>, prediction: &str) -> f64 {
     let d = match link {
         None => json!({}),
         Some((period_s, latency_s)) => {
             json!({"acoustic_link": {"period_s": period_s, "latency_s": latency_s}})
         }
     };
-    let s = with_disturbances("paper-no-obstacles", d, |_| {});
+    let s = with_disturbances("paper-no-obstacles", d, |doc| {
+        doc["control"]["leader_prediction"] = json!(prediction);
+    });
     let mut world = World::new(&s, &Limits::default()).unwrap();
     let mut worst = 0.0f64;
     while !world.is_done() {
@@ -365,5 +372,42 @@ fn the_formation_degrades_with_the_link_latency() {
     assert!(long > 2.0 * short, "L = 2 s: {long} m, not worse than L = 0.1 s's {short} m");
     for w in errors.windows(2).skip(1) {
         assert!(w[1] > w[0], "range error not growing with latency: {errors:?}");
+    }
+}
+
+/// README's latency table once per `leader_prediction`: predicting the held leader sample to
+/// the present removes the lag that `none` leaves (≈ u_ld (L + T/2)).
+///
+/// Bounds: `motion_plan` brings the sample exactly to the present, and dead reckoning keeps
+/// the position estimate exact, so the lag goes entirely: below 0.3 m at L = 1 s (the target)
+/// and at every latency here. `extrapolate` is exact on the straight leg and off by
+/// u ω² τ³ / 6 in position on the helix (3 m/s, ω = 0.06 rad/s: 0.002 m at τ = 1.1 s, 0.12 m
+/// at τ = 4.1 s), and its velocity by u ω² τ² / 2: it must remove at least 90 % of the lag at
+/// every latency, and meet the 0.3 m target at L = 1 s.
+#[test]
+fn predicting_the_leader_removes_the_latency_lag() {
+    let period = 0.1;
+    let latencies = [0.0, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0];
+    let modes = ["none", "motion_plan", "extrapolate"];
+    let table: Vec<Vec<f64>> = modes
+        .iter()
+        .map(|m| {
+            latencies.iter().map(|&l| final_range_error_predicted(Some((period, l)), m)).collect()
+        })
+        .collect();
+    println!("final |range error| [m] (t ≥ 250 s, worst vehicle), period {period} s:");
+    println!("| leader_prediction | {} |", latencies.map(|l| format!("L = {l} s")).join(" | "));
+    for (m, row) in modes.iter().zip(&table) {
+        let cells: Vec<String> = row.iter().map(|e| format!("{e:.3}")).collect();
+        println!("| {m} | {} |", cells.join(" | "));
+    }
+    let at_1s = latencies.iter().position(|&l| l == 1.0).unwrap();
+    assert!(table[0][at_1s] > 2.0, "none at L = 1 s: {} m", table[0][at_1s]);
+    for (l, e) in latencies.iter().zip(&table[1]) {
+        assert!(*e < 0.3, "motion_plan at L = {l} s: {e} m");
+    }
+    assert!(table[2][at_1s] < 0.3, "extrapolate at L = 1 s: {} m", table[2][at_1s]);
+    for ((l, e), lag) in latencies.iter().zip(&table[2]).zip(&table[0]) {
+        assert!(*e < 0.1 * lag, "extrapolate at L = {l} s: {e} m against {lag} m held");
     }
 }

@@ -580,6 +580,15 @@ fn cases() -> Vec<Case> {
             "must be a finite number ≥ 0, got -0.3",
         ),
         case(
+            "an unknown leader prediction",
+            Edit(|d| {
+                *d = paper_fig1();
+                set(d, "/control/leader_prediction", json!("kalman"));
+            }),
+            "control.leader_prediction",
+            "unknown variant `kalman`",
+        ),
+        case(
             "an unknown velocity source",
             Edit(|d| {
                 *d = paper_fig1();

@@ -68,6 +68,33 @@ pub struct Formation {
     /// Default `water`. Identical in still water.
     #[serde(default, skip_serializing_if = "VelocitySource::is_default")]
     pub velocity_source: VelocitySource,
+    /// How a virtual-leader sample from the acoustic link is brought to the present.
+    /// Default `none` (used as received).
+    #[serde(default, skip_serializing_if = "LeaderPrediction::is_default")]
+    pub leader_prediction: LeaderPrediction,
+}
+
+/// `control.leader_prediction`: what the vehicle does with the age τ = t − t_s of the leader
+/// sample it holds (`world::prediction`). Without an acoustic link the leader is exact and
+/// this does nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LeaderPrediction {
+    /// The sample as received, P_d(t_s) (zero-order hold): the formation trails its leaders by
+    /// about u_ld (L + T/2).
+    #[default]
+    None,
+    /// The structure's motion plan (which the vessel sends, and the vehicle knows) carried
+    /// from t_s to t: P_d(t_s) + P_plan(t) − P_plan(t_s), rates and angles of the plan at t.
+    MotionPlan,
+    /// Second order from the sample's own rates: P_d + Ṗ_d τ + ½ P̈_d τ², Ṗ_d + P̈_d τ.
+    Extrapolate,
+}
+
+impl LeaderPrediction {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 /// `control.velocity_source`: what the law knows of the vehicle's velocity through the water
@@ -111,6 +138,7 @@ impl Default for Formation {
             command_filter: FilterSpec::default(),
             trapped: None,
             velocity_source: VelocitySource::default(),
+            leader_prediction: LeaderPrediction::default(),
         }
     }
 }

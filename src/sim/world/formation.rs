@@ -7,6 +7,7 @@ use super::current_observer::CurrentObserver;
 use super::events::{Event, EventKind};
 use super::external::LeaderObservation;
 use super::obstacles::{Obstacle, Sonar};
+use super::prediction;
 use super::structure::VirtualStructure;
 use crate::sim::control::CommandFilter;
 use crate::sim::control::formation::{
@@ -321,7 +322,10 @@ impl FormationRun {
     ) -> LawEval {
         let p = Vector3::new(state.eta[0], state.eta[1], state.eta[2]);
         let link = self.link.as_mut().expect("called with a link");
-        let (nav_leader, delta) = link.perceive(i, step, t_s, &p, leader, water_m);
+        let (held, delta) = link.perceive(i, step, t_s, &p, leader, water_m);
+        let taken_s = link.navigation(i).sample_taken_s;
+        let mode = self.spec.leader_prediction;
+        let nav_leader = prediction::predict(mode, &self.structure, i, &held, taken_s, t_s);
         let mut nav_state = *state;
         for k in 0..3 {
             nav_state.eta[k] += delta[k];

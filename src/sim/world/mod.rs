@@ -7,6 +7,7 @@ mod external;
 mod formation;
 mod metrics;
 mod obstacles;
+mod prediction;
 mod structure;
 mod summary;
 
