@@ -111,6 +111,9 @@ impl Broker {
             // waits for the first command); a redelivered run repeats the steps before the last
             // applied, and so does a replay after a lost subscription.
             let external = matches!(session.scenario.control, Control::External(_));
+            if external {
+                session.mark_relayed();
+            }
             let mut applied = (!external).then_some(0u64);
             loop {
                 match follow_session(&runs, &registry, &session, &mut applied).await {

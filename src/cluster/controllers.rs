@@ -205,9 +205,13 @@ impl RemoteLink {
 
     /// Pipes the controller on `transport` to the worker and back until the link closes
     /// (`Ok`: the close code), the controller is gone, or this node shuts down (1001).
+    ///
+    /// `session` (this node's copy) shows the exchange in its view: which step's command the
+    /// controller owes.
     pub(crate) async fn pipe(
         mut self,
         transport: &mut impl ControllerTransport,
+        session: &Session,
         log: &FrameLog,
         mut shutdown: watch::Receiver<bool>,
     ) -> Result<u16, Gone> {
@@ -236,6 +240,9 @@ impl RemoteLink {
                     match kind.map(|k| k.as_str()) {
                         Some("close") => break Ok(text.parse().unwrap_or(1000)),
                         _ => {
+                            if let Some(step) = observation_step(&text) {
+                                session.set_relayed_awaiting(Some(step));
+                            }
                             if transport.send(text).await.is_err() {
                                 break Err(Gone);
                             }
@@ -249,6 +256,9 @@ impl RemoteLink {
                         Incoming::Binary => self.relay("binary", String::new()).await,
                         Incoming::Text(text) => self.relay("text", text).await,
                     };
+                    if answer.is_none() {
+                        session.set_relayed_awaiting(None); // The command was taken.
+                    }
                     if transport.answer(answer).await.is_err() {
                         break Err(Gone);
                     }
@@ -290,6 +300,18 @@ impl Drop for RemoteLink {
             });
         }
     }
+}
+
+/// The step of an `observation` message for the controller; `None` for any other message.
+fn observation_step(text: &str) -> Option<u64> {
+    #[derive(Deserialize)]
+    struct Head<'a> {
+        #[serde(rename = "type", borrow)]
+        kind: &'a str,
+        step: Option<u64>,
+    }
+    let head: Head = serde_json::from_str(text).ok()?;
+    (head.kind == "observation").then_some(head.step).flatten()
 }
 
 fn relay_error(why: &str) -> String {

@@ -83,6 +83,9 @@ pub(crate) struct ControlState {
     pub chunk: ChunkControl,
     /// The command log, kept at the end for the store.
     pub final_log: Option<Arc<[CommandRecord]>>,
+    /// Cluster mode, on the API node: the session runs on a worker and its controller's
+    /// exchange is relayed (`cluster::controllers`); the view is the relay's.
+    pub relayed: bool,
 }
 
 /// The control part of a session's view.
@@ -149,14 +152,30 @@ impl ControlState {
 }
 
 impl Session {
-    /// The control part of the view (`None`: not under external control).
-    pub(crate) fn control_view(inner: &Inner) -> Option<ControlView> {
-        inner.control.as_ref().map(|c| ControlView {
-            attached: c.attached,
-            waiting: c.awaiting.is_some(),
-            step: c.awaiting.map(|a| a.step),
-            replay: c.chunk.replay.is_some(),
+    /// The control part of the view (`None`: not under external control); `frames` in the
+    /// session's log so far.
+    pub(crate) fn control_view(inner: &Inner, frames: u64) -> Option<ControlView> {
+        inner.control.as_ref().map(|c| {
+            let replay = c.chunk.replay.is_some();
+            // Relayed and running, with no frame yet (frame 0 follows the first command) and
+            // no controller through this node: the worker holds step 0 for a controller.
+            let first = c.relayed
+                && !c.ever_attached
+                && !replay
+                && frames == 0
+                && inner.status == crate::lifecycle::SessionStatus::Running;
+            let step = c.awaiting.map(|a| a.step).or(first.then_some(0));
+            ControlView { attached: c.attached, waiting: step.is_some(), step, replay }
         })
+    }
+
+    /// Cluster mode, on the API node: this session's controller, if any, is relayed to the
+    /// worker running it (its view follows the relay: [`Self::set_relayed_attached`],
+    /// [`Self::set_relayed_awaiting`]).
+    pub(crate) fn mark_relayed(&self) {
+        if let Some(c) = self.lock().control.as_mut() {
+            c.relayed = true;
+        }
     }
 
     /// Cluster mode, on the API node: a controller is (or is no longer) linked to the worker
@@ -164,6 +183,19 @@ impl Session {
     pub(crate) fn set_relayed_attached(&self, attached: bool) {
         if let Some(c) = self.lock().control.as_mut() {
             c.attached = attached;
+            c.ever_attached |= attached;
+            if !attached {
+                c.awaiting = None;
+            }
+        }
+    }
+
+    /// Cluster mode, on the API node: the relayed controller was sent the observation of
+    /// `step` and owes its command (`Some`), or its command was taken (`None`). The deadline
+    /// is the worker's; here it only fills the view.
+    pub(crate) fn set_relayed_awaiting(&self, step: Option<u64>) {
+        if let Some(c) = self.lock().control.as_mut() {
+            c.awaiting = step.map(|step| Awaiting { step, deadline: Instant::now() });
         }
     }
 

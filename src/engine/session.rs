@@ -307,20 +307,21 @@ impl Session {
             )),
             None => inner.reason.clone(),
         };
+        let frames_recorded = self.log().map_or(self.stored_frames, |l| l.n_frames());
         SessionView {
             id: self.id,
             status: inner.status,
             paused: inner.paused,
             facts: self.facts.clone(),
             step: self.progress_step.load(Ordering::Relaxed),
-            frames_recorded: self.log().map_or(self.stored_frames, |l| l.n_frames()),
+            frames_recorded,
             created: self.created,
             started: inner.started.map(|(s, _)| s),
             finished: inner.finished.filter(|_| inner.unwritten_end.is_none()).map(|(s, _)| s),
             wall_s,
             reason,
             summary: inner.summary.clone(),
-            control: Self::control_view(&inner),
+            control: Self::control_view(&inner, frames_recorded),
         }
     }
 

@@ -125,7 +125,8 @@ pub async fn control(
                     },
                 };
                 session.set_relayed_attached(true);
-                let ended = link.pipe(&mut socket, &log, state.shutdown.subscribe()).await;
+                let ended =
+                    link.pipe(&mut socket, &session, &log, state.shutdown.subscribe()).await;
                 session.set_relayed_attached(false);
                 socket.finish(ended).await;
             }))
