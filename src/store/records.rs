@@ -13,8 +13,8 @@ use crate::sim::control::{Lateral, Setpoint, VehicleCommand, Vertical};
 use crate::sim::model::Actuators;
 use crate::sim::sweep::{VariantOutcome, VariantStatus};
 use crate::sim::world::{
-    Actuator, CommandRecord, Event, EventKind, FinalState, FormationSummary, RateFit, Summary,
-    VehicleSummary,
+    Actuator, CommandRecord, Event, EventKind, FinalState, FormationSummary, LinkSummary, RateFit,
+    Summary, VehicleSummary,
 };
 use serde::{Deserialize, Serialize};
 
@@ -68,6 +68,9 @@ pub struct SummaryRecord {
     lambda_per_s: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     v2_rate: Option<RateFitRecord>,
+    /// Packets sent and lost over the acoustic link; absent without one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    link: Option<[u64; 2]>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -127,6 +130,7 @@ impl From<&Summary> for SummaryRecord {
             vehicles: s.vehicles.iter().map(VehicleRecord::from).collect(),
             lambda_per_s: s.lambda_per_s,
             v2_rate: s.v2_rate.as_ref().map(RateFitRecord::from),
+            link: s.link.map(|l| [l.packets_sent, l.packets_lost]),
         }
     }
 }
@@ -141,6 +145,9 @@ impl From<SummaryRecord> for Summary {
             vehicles: r.vehicles.into_iter().map(Into::into).collect(),
             lambda_per_s: r.lambda_per_s,
             v2_rate: r.v2_rate.map(Into::into),
+            link: r
+                .link
+                .map(|[packets_sent, packets_lost]| LinkSummary { packets_sent, packets_lost }),
         }
     }
 }
@@ -295,6 +302,7 @@ enum EventKindRecord {
     ClampEnd,
     Trapped,
     CommandHeld,
+    PacketLost,
     ControllerLog { log: String },
 }
 
@@ -325,6 +333,7 @@ impl From<&Event> for EventRecord {
             K::ClampEnd => EventKindRecord::ClampEnd,
             K::Trapped => EventKindRecord::Trapped,
             K::CommandHeld => EventKindRecord::CommandHeld,
+            K::PacketLost => EventKindRecord::PacketLost,
             K::ControllerLog { log } => EventKindRecord::ControllerLog { log: log.clone() },
         };
         Self { step: e.step, t_s: e.t_s, vehicle: e.vehicle, kind }
@@ -346,6 +355,7 @@ impl From<EventRecord> for Event {
             R::ClampEnd => EventKind::ClampEnd,
             R::Trapped => EventKind::Trapped,
             R::CommandHeld => EventKind::CommandHeld,
+            R::PacketLost => EventKind::PacketLost,
             R::ControllerLog { log } => EventKind::ControllerLog { log },
         };
         Self { step: r.step, t_s: r.t_s, vehicle: r.vehicle, kind }

@@ -33,6 +33,18 @@ pub struct Summary {
     /// Exponential-rate fit of the total V₂ (Eq. 25); formation runs only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub v2_rate: Option<RateFit>,
+    /// What the acoustic link carried; formation runs behind a link only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link: Option<LinkSummary>,
+}
+
+/// The acoustic link's packet counts over all vehicles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LinkSummary {
+    /// Samples sent after the launch one.
+    pub packets_sent: u64,
+    /// Of them, lost (`loss_probability`, or beyond the samples-in-flight cap).
+    pub packets_lost: u64,
 }
 
 /// One vehicle's summary.
@@ -125,6 +137,10 @@ impl From<&world::Summary> for Summary {
             vehicles: s.vehicles.iter().map(VehicleSummary::from).collect(),
             lambda_per_s: s.lambda_per_s,
             v2_rate: s.v2_rate.as_ref().map(RateFit::from),
+            link: s.link.map(|l| LinkSummary {
+                packets_sent: l.packets_sent,
+                packets_lost: l.packets_lost,
+            }),
         }
     }
 }
@@ -230,6 +246,8 @@ pub enum EventKind {
     Trapped,
     /// No external command came in time (`on_timeout: hold`): the last one stays in force.
     CommandHeld,
+    /// A sample of the acoustic link due for this vehicle was lost; it keeps the last one.
+    PacketLost,
     /// The external controller's `log` object sent with a command (filed under vehicle 0).
     ControllerLog {
         /// The object as the controller sent it.
@@ -270,6 +288,7 @@ impl From<&world::EventKind> for EventKind {
             K::ClampEnd => Self::ClampEnd,
             K::Trapped => Self::Trapped,
             K::CommandHeld => Self::CommandHeld,
+            K::PacketLost => Self::PacketLost,
             K::ControllerLog { log } => {
                 Self::ControllerLog { log: serde_json::from_str(log).unwrap_or_default() }
             }

@@ -23,13 +23,33 @@
 //! (the sonar) is onboard and undelayed; it measures obstacles relative to the vehicle, so the
 //! controller places them at p̂ + (point − p).
 //!
-//! Storage: per vehicle, a ring of the samples in flight, sized once (⌊L/T⌋ + 1); no
-//! allocation per step.
+//! # The shared channel
+//!
+//! - **TDMA** (`slot_s` = S): the vessel serves one vehicle per slot, in order, so vehicle i is
+//!   sampled at t = i·S + k·T_i with T_i = max(T, n·S): with n vehicles the channel, not the
+//!   vessel's wish, sets the update period once n·S > T.
+//! - **Propagation** (`vessel`): a sample also takes r(t_s) / c to arrive, r the range from the
+//!   vessel to the vehicle when it was taken, c = `sound_speed_mps`; it arrives at the first
+//!   step at or after t_s + L + r/c. The vessel is fixed or at the surface above the virtual
+//!   leaders' centroid.
+//! - **Loss** (`loss_probability` = p): each sample after the launch one is lost with
+//!   probability p, one uniform draw per sample from the vehicle's own stream
+//!   (`Purpose::PacketLoss`), so loss never changes the fix-noise draws, nor they it. A lost
+//!   sample is counted and raises a `packet_lost` event; the vehicle keeps the last one it got.
+//!
+//! Storage: per vehicle, a queue of the samples in flight, grown only while the propagation
+//! delay grows and capped at `MAX_SAMPLES_IN_FLIGHT` (a sample that would exceed it is dropped
+//! and counted lost: a hostile document cannot make it grow without bound).
 
-use super::{DeadReckoning, Disturbances, Purpose, rng_stream, standard_normal3};
+use super::{DeadReckoning, Disturbances, Purpose, rng_stream, standard_normal3, uniform01};
 use crate::sim::control::formation::LeaderMotion;
 use nalgebra::Vector3;
 use rand_chacha::ChaCha8Rng;
+use std::collections::VecDeque;
+
+/// Most samples one vehicle may have in flight (the validation bounds L / T below it; a long
+/// propagation delay could exceed it).
+pub const MAX_SAMPLES_IN_FLIGHT: usize = 1000;
 
 /// A vehicle's navigation at the last control update: what its controller used.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -53,7 +73,8 @@ pub struct Navigation {
 /// One sample of the link: taken at `step`, for one vehicle.
 #[derive(Debug, Clone, Copy)]
 struct Sample {
-    step: u64,
+    /// The first step at which the vehicle has it.
+    arrival_step: u64,
     t_s: f64,
     fix_m: Vector3<f64>,
     true_m: Vector3<f64>,
@@ -64,21 +85,50 @@ struct Sample {
 /// The link between the vessel and every vehicle.
 #[derive(Debug, Clone)]
 pub(crate) struct AcousticLink {
-    period_steps: u64,
+    /// Each vehicle's update period T_i in steps, and the step of its first slot.
+    cycle_steps: u64,
+    slot_steps: u64,
     latency_steps: u64,
+    dt_s: f64,
     dead_reckoning: DeadReckoning,
     /// σ_p [m]; `None`: exact fixes (no draws).
     fix_std_m: Option<f64>,
-    /// Ring slots per vehicle.
-    capacity: usize,
-    /// Vehicle i's ring is `ring[i·capacity .. (i+1)·capacity]`.
-    ring: Vec<Sample>,
-    head: Vec<usize>,
-    len: Vec<usize>,
+    /// c [m/s] when the vessel's range delays the samples; `None`: no propagation delay.
+    sound_speed_mps: Option<f64>,
+    /// Where the vessel is, with `sound_speed_mps`.
+    vessel: Option<Vessel>,
+    /// p; 0: no draws.
+    loss_probability: f64,
+    /// Per vehicle, the samples in flight, oldest first.
+    in_flight: Vec<VecDeque<Sample>>,
     /// The newest received sample per vehicle; `None` before the first.
     held: Vec<Option<Sample>>,
     rngs: Vec<ChaCha8Rng>,
+    loss_rngs: Vec<ChaCha8Rng>,
     nav: Vec<Navigation>,
+    /// Per vehicle: samples sent (after the launch one) and lost.
+    sent: Vec<u64>,
+    lost: Vec<u64>,
+}
+
+/// Where the surface vessel is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Vessel {
+    /// Fixed [m], NED.
+    Fixed(Vector3<f64>),
+    /// At the surface above the virtual leaders' centroid.
+    Centroid,
+}
+
+/// What one vehicle's link gives its controller at a step.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Perceived {
+    /// The held leader sample.
+    pub leader: LeaderMotion,
+    /// δ = p̂ − p, the error of the position estimate [m].
+    pub delta_m: Vector3<f64>,
+    /// Whether a sample due at this step was lost.
+    pub lost: bool,
 }
 
 impl AcousticLink {
@@ -89,28 +139,14 @@ impl AcousticLink {
             return None;
         }
         let steps = |s: f64| (s / dt_s).round() as u64;
-        let (period_steps, latency_steps, dead_reckoning) = match &d.acoustic_link {
+        let link = d.acoustic_link.as_ref();
+        let (period_steps, latency_steps, dead_reckoning) = match link {
             Some(l) => (steps(l.period_s).max(1), steps(l.latency_s), l.dead_reckoning),
             None => (1, 0, DeadReckoning::default()),
         };
-        let capacity = (latency_steps / period_steps) as usize + 1;
-        let unset = Sample {
-            step: 0,
-            t_s: 0.0,
-            fix_m: Vector3::zeros(),
-            true_m: Vector3::zeros(),
-            water_m: Vector3::zeros(),
-            leader: LeaderMotion {
-                position: Vector3::zeros(),
-                velocity: Vector3::zeros(),
-                acceleration: Vector3::zeros(),
-                u: 0.0,
-                theta: 0.0,
-                psi: 0.0,
-                theta_dot: 0.0,
-                psi_dot: 0.0,
-            },
-        };
+        let slot_steps = link.and_then(|l| l.slot_s).map_or(0, |s| steps(s).max(1));
+        let cycle_steps = period_steps.max(slot_steps * n_vehicles as u64);
+        let capacity = ((latency_steps / period_steps) as usize + 1).min(MAX_SAMPLES_IN_FLIGHT);
         let nav = Navigation {
             position_m: Vector3::zeros(),
             leader_m: Vector3::zeros(),
@@ -121,18 +157,38 @@ impl AcousticLink {
             fix_true_m: Vector3::zeros(),
         };
         Some(Self {
-            period_steps,
+            cycle_steps,
+            slot_steps,
             latency_steps,
+            dt_s,
             dead_reckoning,
             fix_std_m: d.position_fix.as_ref().map(|f| f.std_m),
-            capacity,
-            ring: vec![unset; capacity * n_vehicles],
-            head: vec![0; n_vehicles],
-            len: vec![0; n_vehicles],
+            sound_speed_mps: link.filter(|l| l.vessel.is_some()).map(|l| l.sound_speed_mps),
+            vessel: link.and_then(|l| l.vessel.as_ref()).map(|v| match v.position_m {
+                Some(p) => Vessel::Fixed(Vector3::from(p)),
+                None => Vessel::Centroid,
+            }),
+            loss_probability: link.map_or(0.0, |l| l.loss_probability),
+            in_flight: (0..n_vehicles).map(|_| VecDeque::with_capacity(capacity)).collect(),
             held: vec![None; n_vehicles],
             rngs: (0..n_vehicles).map(|i| rng_stream(d.seed, Purpose::PositionFix, i)).collect(),
+            loss_rngs: (0..n_vehicles)
+                .map(|i| rng_stream(d.seed, Purpose::PacketLoss, i))
+                .collect(),
             nav: vec![nav; n_vehicles],
+            sent: vec![0; n_vehicles],
+            lost: vec![0; n_vehicles],
         })
+    }
+
+    /// Where the vessel is, when its range delays the samples.
+    pub(crate) fn vessel(&self) -> Option<Vessel> {
+        self.vessel
+    }
+
+    /// Samples sent after the launch one and lost, summed over the vehicles.
+    pub(crate) fn packet_counts(&self) -> (u64, u64) {
+        (self.sent.iter().sum(), self.lost.iter().sum())
     }
 
     /// Vehicle `i`'s navigation at the last update.
@@ -141,9 +197,10 @@ impl AcousticLink {
     }
 
     /// Vehicle `i` at `step` (time `t_s`), truly at `p_m` with its true virtual leader
-    /// `leader`, the water displaced by `water_m` since t = 0: takes a sample if one is due,
-    /// delivers what has arrived, and returns what the controller uses: the held leader and
-    /// δ = p̂ − p, the error of the position estimate [m].
+    /// `leader`, the water displaced by `water_m` since t = 0, the vessel at `vessel_m`: takes
+    /// a sample if one is due (and not lost), delivers what has arrived, and returns what the
+    /// controller uses.
+    #[allow(clippy::too_many_arguments, reason = "one call site, each a distinct input")]
     pub(crate) fn perceive(
         &mut self,
         i: usize,
@@ -152,32 +209,52 @@ impl AcousticLink {
         p_m: &Vector3<f64>,
         leader: &LeaderMotion,
         water_m: &Vector3<f64>,
-    ) -> (LeaderMotion, Vector3<f64>) {
-        let base = i * self.capacity;
-        if step.is_multiple_of(self.period_steps) {
+        vessel_m: &Vector3<f64>,
+    ) -> Perceived {
+        let first_slot = self.slot_steps * i as u64;
+        let due = step >= first_slot && (step - first_slot).is_multiple_of(self.cycle_steps);
+        let mut lost = false;
+        if due || step == 0 {
             let fix_m = match self.fix_std_m {
                 Some(std) => p_m + Vector3::from(standard_normal3(&mut self.rngs[i])) * std,
                 None => *p_m,
             };
-            let sample =
-                Sample { step, t_s, fix_m, true_m: *p_m, water_m: *water_m, leader: *leader };
-            debug_assert!(self.len[i] < self.capacity, "ring sized for ⌊L/T⌋ + 1 samples");
-            let slot = (self.head[i] + self.len[i]) % self.capacity;
-            self.ring[base + slot] = sample;
-            self.len[i] += 1;
+            let propagation_steps = self.sound_speed_mps.map_or(0, |c| {
+                let seconds = (p_m - vessel_m).norm() / c;
+                (seconds / self.dt_s - 1e-9).ceil().max(0.0) as u64
+            });
+            let sample = Sample {
+                arrival_step: step + self.latency_steps + propagation_steps,
+                t_s,
+                fix_m,
+                true_m: *p_m,
+                water_m: *water_m,
+                leader: *leader,
+            };
             if self.held[i].is_none() {
                 // The launch sample is known from the start.
                 self.held[i] = Some(sample);
             }
+            if due && step > 0 {
+                self.sent[i] += 1;
+                let dropped = self.loss_probability > 0.0
+                    && uniform01(&mut self.loss_rngs[i]) < self.loss_probability;
+                let full = self.in_flight[i].len() >= MAX_SAMPLES_IN_FLIGHT;
+                lost = dropped || full;
+                if lost {
+                    self.lost[i] += 1;
+                } else {
+                    self.in_flight[i].push_back(sample);
+                }
+            } else if due {
+                self.in_flight[i].push_back(sample);
+            }
         }
-        while self.len[i] > 0 {
-            let front = self.ring[base + self.head[i]];
-            if front.step + self.latency_steps > step {
+        while let Some(front) = self.in_flight[i].front() {
+            if front.arrival_step > step {
                 break;
             }
-            self.held[i] = Some(front);
-            self.head[i] = (self.head[i] + 1) % self.capacity;
-            self.len[i] -= 1;
+            self.held[i] = self.in_flight[i].pop_front();
         }
         let held = self.held[i].expect("a sample is taken at step 0");
         let position_m = match self.dead_reckoning {
@@ -196,6 +273,6 @@ impl AcousticLink {
             fix_m: held.fix_m,
             fix_true_m: held.true_m,
         };
-        (held.leader, position_m - p_m)
+        Perceived { leader: held.leader, delta_m: position_m - p_m, lost }
     }
 }

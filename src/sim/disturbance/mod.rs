@@ -124,6 +124,52 @@ pub struct AcousticLinkSpec {
     /// How a vehicle estimates its position between fixes. Default `ground_velocity`.
     #[serde(default)]
     pub dead_reckoning: DeadReckoning,
+    /// Where the surface vessel is; absent: no propagation delay (as if at every vehicle).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vessel: Option<VesselSpec>,
+    /// Speed of sound c [m/s], > 0: a sample also takes range / c to arrive (with `vessel`).
+    /// Default 1500.
+    #[serde(default = "default_sound_speed", skip_serializing_if = "is_default_sound_speed")]
+    pub sound_speed_mps: f64,
+    /// TDMA: the vessel serves one vehicle per slot, in vehicle order, so each vehicle's
+    /// update period is max(`period_s`, n · `slot_s`) and vehicle i's samples are i · `slot_s`
+    /// later than vehicle 0's. A whole multiple of `dt_s`, > 0; absent: every vehicle at once.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slot_s: Option<f64>,
+    /// Probability p that a sample is lost, independently per sample, in [0, 1). Default 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub loss_probability: f64,
+}
+
+fn default_sound_speed() -> f64 {
+    1500.0
+}
+fn is_default_sound_speed(c: &f64) -> bool {
+    *c == default_sound_speed()
+}
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+/// `disturbances.acoustic_link.vessel`: the surface vessel, fixed or following the formation.
+/// Exactly one field.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VesselSpec {
+    /// A fixed position [m], NED.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position_m: Option<[f64; 3]>,
+    /// `"centroid"`: at the surface (z = 0) above the centroid of the virtual leaders.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub follow: Option<VesselFollow>,
+}
+
+/// What a moving vessel follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VesselFollow {
+    /// The centroid of the virtual leaders, at the surface.
+    Centroid,
 }
 
 /// How a vehicle propagates its last received fix to the present.
@@ -168,6 +214,8 @@ pub(crate) enum Purpose {
     Dispersion = 1,
     /// A vehicle's position-fix noise.
     PositionFix = 2,
+    /// Whether each of a vehicle's link samples is lost.
+    PacketLoss = 3,
 }
 
 /// Number of purposes a vehicle's block of streams holds.
@@ -180,6 +228,13 @@ pub(crate) fn rng_stream(seed: u64, purpose: Purpose, vehicle: usize) -> ChaCha8
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(vehicle as u64 * PURPOSES + purpose as u64);
     rng
+}
+
+/// One uniform draw in [0, 1) from the top 53 bits of a u64.
+#[inline]
+pub(crate) fn uniform01(rng: &mut ChaCha8Rng) -> f64 {
+    use rand_chacha::rand_core::RngCore;
+    (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
 /// One standard normal draw.
@@ -205,7 +260,9 @@ mod tests {
         assert!(a.windows(2).all(|w| w[0] == w[1]), "same seed and stream: same draw");
         let mut draws = Vec::new();
         for seed in [7, 8] {
-            for purpose in [Purpose::Current, Purpose::Dispersion, Purpose::PositionFix] {
+            for purpose in
+                [Purpose::Current, Purpose::Dispersion, Purpose::PositionFix, Purpose::PacketLoss]
+            {
                 for vehicle in [0, 1, 100] {
                     draws.push(standard_normal(&mut rng_stream(seed, purpose, vehicle)));
                 }

@@ -256,6 +256,33 @@ fn check_disturbances(c: &mut Checker, d: &Disturbances, s: &Scenario, dt_ok: bo
         if period_ok {
             multiple(c, "disturbances.acoustic_link.period_s", l.period_s);
         }
+        if let Some(slot) = l.slot_s
+            && c.positive("disturbances.acoustic_link.slot_s", slot)
+        {
+            multiple(c, "disturbances.acoustic_link.slot_s", slot);
+        }
+        c.positive("disturbances.acoustic_link.sound_speed_mps", l.sound_speed_mps);
+        if !(l.loss_probability.is_finite() && (0.0..1.0).contains(&l.loss_probability)) {
+            c.err(
+                "disturbances.acoustic_link.loss_probability",
+                format!("must be in [0, 1), got {}", l.loss_probability),
+            );
+        }
+        if let Some(v) = &l.vessel {
+            match (&v.position_m, &v.follow) {
+                (Some(p), None) => {
+                    c.finite3("disturbances.acoustic_link.vessel.position_m", p);
+                }
+                (None, Some(_)) => {}
+                _ => c.err(
+                    "disturbances.acoustic_link.vessel",
+                    "needs exactly one of position_m (fixed) and follow (\"centroid\")",
+                ),
+            }
+            if v.follow.is_some() && s.structure.is_none() {
+                c.err("disturbances.acoustic_link.vessel.follow", "needs a structure to follow");
+            }
+        }
         if !(l.latency_s.is_finite() && l.latency_s >= 0.0) {
             c.err(
                 "disturbances.acoustic_link.latency_s",

@@ -139,6 +139,8 @@ pub struct Sweep {
     columns: Vec<String>,
     n_vehicles: usize,
     metric_names: Vec<String>,
+    /// The base has an acoustic link: its rows end with the link's metrics.
+    with_link: bool,
 }
 
 /// One variant: its number, the value of each column, and its scenario document.
@@ -253,6 +255,8 @@ impl Sweep {
         let reseed_disturbances = base.get("disturbances").is_some_and(Value::is_object)
             && !seen.iter().any(|p| p == "disturbances.seed");
         let n_vehicles = base_scenario.vehicles.len();
+        let with_link =
+            base_scenario.disturbances.as_ref().is_some_and(|d| d.acoustic_link.is_some());
         let sweep = Self {
             name: doc.name.unwrap_or_else(|| base_scenario.name.clone()),
             base,
@@ -265,7 +269,8 @@ impl Sweep {
             total: total.unwrap_or(0),
             columns,
             n_vehicles,
-            metric_names: metric_names(n_vehicles),
+            metric_names: metric_names(n_vehicles, with_link),
+            with_link,
         };
         // Variant 0 stands for the rest: a path into the wrong kind of field (a name, say)
         // shows here. Draws that leave the valid range later make `invalid` rows, not errors.
@@ -314,6 +319,12 @@ impl Sweep {
     /// Names of the metrics of each row.
     pub fn metric_names(&self) -> &[String] {
         &self.metric_names
+    }
+
+    /// Whether the base has an acoustic link (its rows end with `packets_sent`,
+    /// `packets_lost`).
+    pub fn has_link(&self) -> bool {
+        self.with_link
     }
 
     /// Vehicles in every variant.

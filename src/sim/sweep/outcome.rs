@@ -78,17 +78,25 @@ const VEHICLE_METRICS: [&str; 12] = [
     "v2_rate_per_s",
 ];
 
-/// The metric names of a sweep with `n_vehicles` vehicles, in row order.
-pub fn metric_names(n_vehicles: usize) -> Vec<String> {
+/// The acoustic link's metrics, after the per-vehicle ones, in sweeps whose base has a link
+/// (other sweeps keep their columns).
+const LINK_METRICS: [&str; 2] = ["packets_sent", "packets_lost"];
+
+/// The metric names of a sweep with `n_vehicles` vehicles, in row order; `with_link`: the base
+/// has an acoustic link.
+pub fn metric_names(n_vehicles: usize, with_link: bool) -> Vec<String> {
     let mut names: Vec<String> = RUN_METRICS.iter().map(|s| s.to_string()).collect();
     for i in 0..n_vehicles {
         names.extend(VEHICLE_METRICS.iter().map(|m| format!("v{i}_{m}")));
+    }
+    if with_link {
+        names.extend(LINK_METRICS.iter().map(|s| s.to_string()));
     }
     names
 }
 
 /// A summary's metrics, in [`metric_names`] order.
-fn metrics_of(s: &Summary) -> Vec<Option<f64>> {
+fn metrics_of(s: &Summary, with_link: bool) -> Vec<Option<f64>> {
     let f = |x: f64| Some(x);
     let flag = |b: bool| Some(if b { 1.0 } else { 0.0 });
     let forms: Vec<_> = s.vehicles.iter().filter_map(|v| v.formation.as_ref()).collect();
@@ -144,6 +152,10 @@ fn metrics_of(s: &Summary) -> Vec<Option<f64>> {
             fs.and_then(|x| x.v2_rate.as_ref().map(|r| r.rate_per_s)),
         ]);
     }
+    if with_link {
+        out.push(s.link.map(|l| l.packets_sent as f64));
+        out.push(s.link.map(|l| l.packets_lost as f64));
+    }
     out
 }
 
@@ -154,6 +166,8 @@ pub struct VariantRun {
     values: Vec<f64>,
     world: World,
     scenario: Scenario,
+    /// The sweep's rows carry the link's metrics.
+    with_link: bool,
 }
 
 impl VariantRun {
@@ -175,7 +189,8 @@ impl VariantRun {
         let scenario =
             super::scenario_of(&v.document, limits).map_err(|e| invalid(e.to_string()))?;
         let world = World::new(&scenario, limits).map_err(|e| invalid(e.to_string()))?;
-        Ok(Self { variant: k, values: v.values, world, scenario })
+        let with_link = sweep.has_link();
+        Ok(Self { variant: k, values: v.values, world, scenario, with_link })
     }
 
     /// The variant's scenario document.
@@ -248,7 +263,7 @@ impl VariantRun {
             values: self.values.clone(),
             status,
             reason,
-            metrics: metrics_of(&self.world.summary()),
+            metrics: metrics_of(&self.world.summary(), self.with_link),
         }
     }
 }

@@ -43,6 +43,8 @@ pub enum EventKind {
     Trapped,
     /// No external command came in time (`on_timeout: hold`): the last one stays in force.
     CommandHeld,
+    /// A sample of the acoustic link due for this vehicle was lost; it keeps the last one.
+    PacketLost,
     /// The external controller's own `log` object with its command (compact JSON), filed
     /// under vehicle 0.
     ControllerLog {

@@ -14,7 +14,7 @@ use crate::sim::control::formation::{
     Derivatives, Formation, LawConfig, LawEval, LeaderMotion, VelocitySource, evaluate, fin_command,
 };
 use crate::sim::disturbance::Navigation;
-use crate::sim::disturbance::link::AcousticLink;
+use crate::sim::disturbance::link::{AcousticLink, Vessel};
 use crate::sim::model::{Actuators, EulerTrig, Plant, VehicleState};
 use nalgebra::{Matrix2, Vector2, Vector3, Vector6};
 
@@ -56,6 +56,8 @@ pub(super) struct FormationRun {
     nav_points: Vec<Vector3<f64>>,
     /// Scratch: with a link, the law at the true state and leader (for the frame).
     truth: LawEval,
+    /// The vessel following the centroid: the step it was last placed at, and where.
+    vessel_at: (Option<u64>, Vector3<f64>),
 }
 
 /// What one vehicle's control update gives the world.
@@ -99,7 +101,14 @@ impl FormationRun {
             link,
             nav_points: Vec::with_capacity(n_obstacles),
             truth: LawEval::default(),
+            vessel_at: (None, Vector3::zeros()),
         }
+    }
+
+    /// The link's samples sent after the launch one and lost, over all vehicles; `None`
+    /// without a link.
+    pub(super) fn packet_counts(&self) -> Option<(u64, u64)> {
+        self.link.as_ref().map(AcousticLink::packet_counts)
     }
 
     /// Vehicle `i`'s navigation at its last update; `None` when it knows the truth.
@@ -239,7 +248,7 @@ impl FormationRun {
         // With a link, the law acts on what the vehicle knows, and the frame gets the truth.
         let eval = if self.link.is_some() {
             let water = (water_m, known_nu_r);
-            self.evaluate_perceived(i, plant, state, trig, step, t_s, &leader, water)
+            self.evaluate_perceived(i, plant, state, trig, step, t_s, &leader, water, events)
         } else {
             let cfg = self.config(&leader, trapped);
             evaluate(&cfg, plant, state, trig, &leader, &self.points, known_nu_r)
@@ -319,10 +328,30 @@ impl FormationRun {
         t_s: f64,
         leader: &LeaderMotion,
         (water_m, nu_r): (&Vector3<f64>, Option<&Vector6<f64>>),
+        events: &mut Vec<Event>,
     ) -> LawEval {
         let p = Vector3::new(state.eta[0], state.eta[1], state.eta[2]);
+        let link = self.link.as_ref().expect("called with a link");
+        let vessel_m = match link.vessel() {
+            None => Vector3::zeros(),
+            Some(Vessel::Fixed(at)) => at,
+            Some(Vessel::Centroid) => {
+                if self.vessel_at.0 != Some(step) {
+                    let n = self.vehicles.len();
+                    let sum: Vector3<f64> =
+                        (0..n).map(|j| self.structure.leader(j, t_s).position).sum();
+                    let c = sum / n as f64;
+                    self.vessel_at = (Some(step), Vector3::new(c.x, c.y, 0.0));
+                }
+                self.vessel_at.1
+            }
+        };
         let link = self.link.as_mut().expect("called with a link");
-        let (held, delta) = link.perceive(i, step, t_s, &p, leader, water_m);
+        let seen = link.perceive(i, step, t_s, &p, leader, water_m, &vessel_m);
+        if seen.lost {
+            events.push(Event { step, t_s, vehicle: i, kind: EventKind::PacketLost });
+        }
+        let (held, delta) = (seen.leader, seen.delta_m);
         let taken_s = link.navigation(i).sample_taken_s;
         let mode = self.spec.leader_prediction;
         let nav_leader = prediction::predict(mode, &self.structure, i, &held, taken_s, t_s);

@@ -16,7 +16,7 @@ pub use external::{CommandRecord, Detection, LeaderObservation, Observation, Veh
 pub use metrics::{CONVERGED_ANGLE_RAD, CONVERGED_RANGE_M, RateFit, fit_decay_rate};
 pub use obstacles::{Closest, Cuboid, Cylinder, Obstacle, Sonar, Sphere};
 pub use structure::{MotionSegment, Structure, VirtualStructure, spherical};
-pub use summary::{FinalState, FormationSummary, Summary, VehicleSummary};
+pub use summary::{FinalState, FormationSummary, LinkSummary, Summary, VehicleSummary};
 
 use crate::sim::control::autopilot::Setpoint;
 use crate::sim::control::external::{CommandError, External, VehicleCommand, setpoint_columns};
@@ -696,13 +696,22 @@ impl World {
 
     /// The summary of the run so far.
     pub fn summary(&self) -> Summary {
-        Summary::new(
+        let mut summary = Summary::new(
             &self.name,
             &self.frame,
             self.stats.iter().map(|s| (s.saturated_s, s.peak_speed_sq.sqrt())),
             self.metrics.as_ref(),
             self.dt_s,
-        )
+        );
+        let run = match &self.controller {
+            Controller::Formation(run) => Some(run.as_ref()),
+            Controller::Outside(out) => out.observer.as_deref(),
+            Controller::OpenLoop(_) => None,
+        };
+        summary.link = run
+            .and_then(|r| r.packet_counts())
+            .map(|(packets_sent, packets_lost)| LinkSummary { packets_sent, packets_lost });
+        summary
     }
 
     /// Recomputes every vehicle's attitude trig from its angles.
@@ -864,14 +873,15 @@ impl World {
                         _ => out.sense(vehicle, &vf.state, trig, step, t_s, &mut self.events),
                     }
                 }
-                // The observer's own decisions (clamp) are not the vehicles'; what the sonar
-                // and the geometry say is.
+                // The observer's own decisions (clamp) are not the vehicles'; what the sonar,
+                // the geometry and the link say is.
                 self.events.extend(scratch.drain(..).filter(|e| {
                     matches!(
                         e.kind,
                         EventKind::ObstacleDetected { .. }
                             | EventKind::CollisionStart
                             | EventKind::CollisionEnd
+                            | EventKind::PacketLost
                     )
                 }));
                 out.put_scratch(scratch);

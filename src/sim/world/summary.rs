@@ -88,6 +88,17 @@ pub struct Summary {
     pub lambda_per_s: Option<f64>,
     /// Exponential-rate fit of the total V₂ (Eq. 25); formation runs only.
     pub v2_rate: Option<RateFit>,
+    /// The acoustic link's packet counts; formation runs behind a link only.
+    pub link: Option<LinkSummary>,
+}
+
+/// What the acoustic link carried, over all vehicles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LinkSummary {
+    /// Samples sent after the launch one.
+    pub packets_sent: u64,
+    /// Of them, lost.
+    pub packets_lost: u64,
 }
 
 impl Summary {
@@ -151,6 +162,7 @@ impl Summary {
             vehicles,
             lambda_per_s: metrics.map(|m| m.lambda_per_s),
             v2_rate: metrics.and_then(|m| m.total_fit()),
+            link: None,
         }
     }
 }
