@@ -4,8 +4,9 @@
 # a free local port, runs every check (no 5xx, status codes, content types, headers and bodies
 # conform to the document, schema-invalid requests refused, schema-valid ones accepted; settings
 # in .ci/schemathesis.toml) over the examples, coverage, fuzzing and stateful phases, stops the
-# server. The WebSocket route /api/v1/sessions/{id}/stream is left out: Schemathesis speaks
-# HTTP only (tests/service.rs drives the stream).
+# server. The WebSocket routes /api/v1/sessions/{id}/stream and .../control are left out:
+# Schemathesis speaks HTTP only (tests/service.rs drives the stream, tests/external_service.rs
+# the controller's socket).
 #
 # Reports (JSON, HAR) and the log: target/schemathesis/. Last line: `N passed, M failed` (test
 # cases). Exits non-zero on any failure, error, 5xx or server panic.
@@ -73,6 +74,7 @@ set +e
   run ../../api/openapi.json \
   --url "http://127.0.0.1:$PORT" \
   --exclude-path '/api/v1/sessions/{id}/stream' \
+  --exclude-path '/api/v1/sessions/{id}/control' \
   --checks all \
   --max-examples "$EXAMPLES" \
   "${SEED_ARGS[@]}" \

@@ -121,7 +121,8 @@ async fn a_controller_over_the_socket_gives_the_open_loop_run_and_its_replay_the
     let again = served.get(&format!("/api/v1/sessions/{id}/commands")).await.text().await.unwrap();
     assert_eq!(again, log, "the replay's command log");
 
-    // After a restart the log is still there, and a rerun still replays it.
+    // After a restart the log is still there, and a rerun still replays it (here with the body
+    // `null`, which the OpenAPI document allows: no options).
     served.stop();
     let served = server(&tmp.as_path().join("data"));
     let r = served.get(&format!("/api/v1/sessions/{id}/commands")).await;
@@ -130,6 +131,8 @@ async fn a_controller_over_the_socket_gives_the_open_loop_run_and_its_replay_the
     let r = served
         .http
         .post(format!("{}/api/v1/sessions/{id}/rerun", served.base))
+        .header("content-type", "application/json")
+        .body("null")
         .send()
         .await
         .unwrap();

@@ -430,8 +430,11 @@ fn a_vehicle_behind_a_wall_is_declared_trapped() {
     if let shoal::sim::control::Control::Formation(f) = &mut s.control {
         // A barrier strong enough to hold the vehicle (f_p is finite: weaker ones are crossed).
         f.gains.gamma_gamma = 1000.0;
-        f.trapped =
-            Some(shoal::sim::control::formation::TrappedRule { range_m: 30.0, duration_s: 20.0 });
+        f.trapped = Some(shoal::sim::control::formation::TrappedRule {
+            range_m: 30.0,
+            duration_s: 20.0,
+            ..Default::default()
+        });
     }
     let (frames, summary, events) = run_all(&s);
     assert!(events.iter().any(|e| matches!(e, EventKind::Trapped)), "no trapped event");

@@ -364,8 +364,11 @@ fn trapped_scenario() -> Value {
     })];
     if let shoal::sim::control::Control::Formation(f) = &mut s.control {
         f.gains.gamma_gamma = 1000.0;
-        f.trapped =
-            Some(shoal::sim::control::formation::TrappedRule { range_m: 30.0, duration_s: 20.0 });
+        f.trapped = Some(shoal::sim::control::formation::TrappedRule {
+            range_m: 30.0,
+            duration_s: 20.0,
+            ..Default::default()
+        });
     }
     serde_json::to_value(&s).unwrap()
 }

@@ -231,11 +231,13 @@ pub async fn rerun_session(
     SessionId(id): SessionId,
     Body(body): Body,
 ) -> Result<Json<SessionInfo>, ApiError> {
+    // No body, or `null` (the document allows it), is no options.
     let options: RerunOptions = if body.iter().all(u8::is_ascii_whitespace) {
         RerunOptions::default()
     } else {
-        serde_json::from_slice(&body)
+        serde_json::from_slice::<Option<RerunOptions>>(&body)
             .map_err(|e| ApiError::BadRequest(format!("the rerun's options: {e}")))?
+            .unwrap_or_default()
     };
     let replay = options.replay.unwrap_or(true);
     let old = find(&state, &caller, &id).await?;

@@ -108,6 +108,10 @@ struct FormationRecord {
     collided: bool,
     u_d_clamped_s: f64,
     trapped: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    trapped_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    surfaced_s: Option<f64>,
     v2_rate: Option<RateFitRecord>,
 }
 
@@ -209,6 +213,8 @@ impl From<&FormationSummary> for FormationRecord {
             collided: f.collided,
             u_d_clamped_s: f.u_d_clamped_s,
             trapped: f.trapped,
+            trapped_s: f.trapped_s,
+            surfaced_s: f.surfaced_s,
             v2_rate: f.v2_rate.as_ref().map(RateFitRecord::from),
         }
     }
@@ -229,6 +235,8 @@ impl From<FormationRecord> for FormationSummary {
             collided: r.collided,
             u_d_clamped_s: r.u_d_clamped_s,
             trapped: r.trapped,
+            trapped_s: r.trapped_s,
+            surfaced_s: r.surfaced_s,
             v2_rate: r.v2_rate.map(Into::into),
         }
     }
@@ -301,6 +309,7 @@ enum EventKindRecord {
     ClampStart,
     ClampEnd,
     Trapped,
+    Surfaced,
     CommandHeld,
     PacketLost,
     ControllerLog { log: String },
@@ -332,6 +341,7 @@ impl From<&Event> for EventRecord {
             K::ClampStart => EventKindRecord::ClampStart,
             K::ClampEnd => EventKindRecord::ClampEnd,
             K::Trapped => EventKindRecord::Trapped,
+            K::Surfaced => EventKindRecord::Surfaced,
             K::CommandHeld => EventKindRecord::CommandHeld,
             K::PacketLost => EventKindRecord::PacketLost,
             K::ControllerLog { log } => EventKindRecord::ControllerLog { log: log.clone() },
@@ -354,6 +364,7 @@ impl From<EventRecord> for Event {
             R::ClampStart => EventKind::ClampStart,
             R::ClampEnd => EventKind::ClampEnd,
             R::Trapped => EventKind::Trapped,
+            R::Surfaced => EventKind::Surfaced,
             R::CommandHeld => EventKind::CommandHeld,
             R::PacketLost => EventKind::PacketLost,
             R::ControllerLog { log } => EventKind::ControllerLog { log },

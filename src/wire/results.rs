@@ -110,6 +110,12 @@ pub struct FormationSummary {
     pub u_d_clamped_s: f64,
     /// Whether Assumption 3 declared the vehicle trapped.
     pub trapped: bool,
+    /// When it was declared trapped [s].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trapped_s: Option<f64>,
+    /// When, recalled (`trapped.policy: surface`), it reached the surface [s].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub surfaced_s: Option<f64>,
     /// Exponential-rate fit of this vehicle's V₂ (compare with `lambda_per_s`).
     pub v2_rate: Option<RateFit>,
 }
@@ -186,6 +192,8 @@ impl From<&world::FormationSummary> for FormationSummary {
             collided: f.collided,
             u_d_clamped_s: f.u_d_clamped_s,
             trapped: f.trapped,
+            trapped_s: f.trapped_s,
+            surfaced_s: f.surfaced_s,
             v2_rate: f.v2_rate.as_ref().map(RateFit::from),
         }
     }
@@ -244,6 +252,8 @@ pub enum EventKind {
     ClampEnd,
     /// Assumption 3: the vehicle is declared trapped.
     Trapped,
+    /// A recalled vehicle (`trapped.policy: surface`) reached the surface.
+    Surfaced,
     /// No external command came in time (`on_timeout: hold`): the last one stays in force.
     CommandHeld,
     /// A sample of the acoustic link due for this vehicle was lost; it keeps the last one.
@@ -287,6 +297,7 @@ impl From<&world::EventKind> for EventKind {
             K::ClampStart => Self::ClampStart,
             K::ClampEnd => Self::ClampEnd,
             K::Trapped => Self::Trapped,
+            K::Surfaced => Self::Surfaced,
             K::CommandHeld => Self::CommandHeld,
             K::PacketLost => Self::PacketLost,
             K::ControllerLog { log } => {

@@ -203,6 +203,39 @@ pub struct TrappedRule {
     /// Time above it [s]. Default 20.
     #[serde(default = "default_trapped_duration")]
     pub duration_s: f64,
+    /// What the vessel does with a trapped vehicle (Remark 4). Default `coast`.
+    #[serde(default, skip_serializing_if = "TrappedPolicy::is_default")]
+    pub policy: TrappedPolicy,
+}
+
+impl Default for TrappedRule {
+    fn default() -> Self {
+        Self {
+            range_m: default_trapped_range(),
+            duration_s: default_trapped_duration(),
+            policy: TrappedPolicy::default(),
+        }
+    }
+}
+
+/// `control.trapped.policy`: the surface vessel's answer to a trapped vehicle (Assumption 3
+/// and Remark 4); the other vehicles carry on either way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrappedPolicy {
+    /// Assumption 3: u^D = 0; thrust and fins go to zero and the vehicle coasts.
+    #[default]
+    Coast,
+    /// Remark 4's recall: the vehicle turns away from the nearest obstacle it knows and climbs
+    /// to the surface on the REMUS autopilot (`world::recovery`), then stops there to be
+    /// recovered.
+    Surface,
+}
+
+impl TrappedPolicy {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 fn default_trapped_range() -> f64 {

@@ -41,6 +41,8 @@ pub enum EventKind {
     ClampEnd,
     /// Assumption 3: the vehicle is declared trapped; u^D = 0 from now on.
     Trapped,
+    /// A recalled vehicle (`trapped.policy: surface`) reached the surface.
+    Surfaced,
     /// No external command came in time (`on_timeout: hold`): the last one stays in force.
     CommandHeld,
     /// A sample of the acoustic link due for this vehicle was lost; it keeps the last one.

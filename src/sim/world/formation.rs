@@ -8,10 +8,12 @@ use super::events::{Event, EventKind};
 use super::external::LeaderObservation;
 use super::obstacles::{Obstacle, Sonar};
 use super::prediction;
+use super::recovery::Recall;
 use super::structure::VirtualStructure;
 use crate::sim::control::CommandFilter;
 use crate::sim::control::formation::{
-    Derivatives, Formation, LawConfig, LawEval, LeaderMotion, VelocitySource, evaluate, fin_command,
+    Derivatives, Formation, LawConfig, LawEval, LeaderMotion, TrappedPolicy, VelocitySource,
+    evaluate, fin_command,
 };
 use crate::sim::disturbance::Navigation;
 use crate::sim::disturbance::link::{AcousticLink, Vessel};
@@ -34,6 +36,12 @@ struct VehicleControl {
     trapped_since_s: Option<f64>,
     /// The current observer (`velocity_source: estimated` only).
     observer: CurrentObserver,
+    /// When Assumption 3 declared it trapped [s].
+    trapped_at_s: Option<f64>,
+    /// Its way to the surface (`trapped.policy: surface`, once trapped).
+    recall: Option<Box<Recall>>,
+    /// When it reached the surface [s].
+    surfaced_at_s: Option<f64>,
 }
 
 /// The formation controller of a world.
@@ -87,6 +95,9 @@ impl FormationRun {
             trapped: false,
             trapped_since_s: None,
             observer: CurrentObserver::default(),
+            trapped_at_s: None,
+            recall: None,
+            surfaced_at_s: None,
         };
         let n_obstacles = obstacles.len();
         Self {
@@ -103,6 +114,12 @@ impl FormationRun {
             truth: LawEval::default(),
             vessel_at: (None, Vector3::zeros()),
         }
+    }
+
+    /// Vehicle `i`'s Remark 4 times: when it was trapped, when it reached the surface [s].
+    pub(super) fn trap_times(&self, i: usize) -> (Option<f64>, Option<f64>) {
+        let vc = &self.vehicles[i];
+        (vc.trapped_at_s, vc.surfaced_at_s)
     }
 
     /// The link's samples sent after the launch one and lost, over all vehicles; `None`
@@ -258,8 +275,19 @@ impl FormationRun {
         let wanted = match self.spec.derivatives {
             // Assumption 3: the vessel sets u^D = 0 for a trapped vehicle and takes it over (a new
             // leader, or recovery). The laws need u > 0 (Assumption 1), so the vehicle is not
-            // steered to a stop: thrust and fins go to zero and it coasts.
-            _ if trapped => Actuators::default(),
+            // steered to a stop: thrust and fins go to zero and it coasts (`coast`), or it is
+            // recalled to the surface on the autopilot (`surface`, Remark 4).
+            _ if trapped => match self.vehicles[i].recall.as_mut() {
+                None => Actuators::default(),
+                Some(recall) => {
+                    let (command, surfaced) = recall.command(plant, state);
+                    if surfaced {
+                        self.vehicles[i].surfaced_at_s = Some(t_s);
+                        push(events, EventKind::Surfaced);
+                    }
+                    command
+                }
+            },
             Derivatives::CommandFilter => {
                 let omega = self.spec.command_filter.omega_radps;
                 let zeta = self.spec.command_filter.zeta;
@@ -297,7 +325,12 @@ impl FormationRun {
                 let since = *vc.trapped_since_s.get_or_insert(t_s);
                 if t_s - since > rule.duration_s {
                     vc.trapped = true;
+                    vc.trapped_at_s = Some(t_s);
                     push(events, EventKind::Trapped);
+                    if rule.policy == TrappedPolicy::Surface {
+                        let recall = Recall::new(&p, state.eta[5], &self.points, self.dt_s);
+                        vc.recall = Some(Box::new(recall));
+                    }
                 }
             } else {
                 vc.trapped_since_s = None;

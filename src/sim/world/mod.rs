@@ -8,6 +8,7 @@ mod formation;
 mod metrics;
 mod obstacles;
 mod prediction;
+mod recovery;
 mod structure;
 mod summary;
 
@@ -711,6 +712,13 @@ impl World {
         summary.link = run
             .and_then(|r| r.packet_counts())
             .map(|(packets_sent, packets_lost)| LinkSummary { packets_sent, packets_lost });
+        if let Controller::Formation(run) = &self.controller {
+            for (i, v) in summary.vehicles.iter_mut().enumerate() {
+                if let Some(f) = v.formation.as_mut() {
+                    (f.trapped_s, f.surfaced_s) = run.trap_times(i);
+                }
+            }
+        }
         summary
     }
 

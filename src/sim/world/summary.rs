@@ -67,6 +67,10 @@ pub struct FormationSummary {
     pub u_d_clamped_s: f64,
     /// Whether Assumption 3 declared the vehicle trapped.
     pub trapped: bool,
+    /// When it was declared trapped [s].
+    pub trapped_s: Option<f64>,
+    /// When, recalled (`trapped.policy: surface`), it reached the surface [s].
+    pub surfaced_s: Option<f64>,
     /// Exponential-rate fit of this vehicle's V₂ (compare with `lambda_per_s`).
     pub v2_rate: Option<RateFit>,
 }
@@ -148,6 +152,8 @@ impl Summary {
                             collided: m.vehicles[vehicle].collided,
                             u_d_clamped_s: m.vehicles[vehicle].clamped_s,
                             trapped: last.trapped,
+                            trapped_s: None,
+                            surfaced_s: None,
                             v2_rate: m.vehicle_fit(vehicle),
                         }
                     }),

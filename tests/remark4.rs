@@ -1,0 +1,113 @@
+//! Remark 4: what the surface vessel does with a trapped vehicle (`control.trapped.policy`).
+//! One vehicle of the paper's formation meets a wall it cannot pass (a local minimum of the
+//! potential: the wall's closest point is straight ahead, the pull of its leader straight
+//! through it), is declared trapped by Assumption 3, and then coasts (`coast`) or is recalled
+//! to the surface (`surface`); the other three, clear of the wall, converge either way.
+
+use serde_json::{Value, json};
+use shoal::sim::scenario::{Limits, Scenario, preset, scenario_from_json};
+use shoal::sim::world::{EventKind, Summary, World};
+
+/// The paper's formation with vehicle 1's node at 10 m and vehicles 2 and 3 at 40 m, and a
+/// wall across vehicle 1's track (north 150–155 m, east ±12 m, from above the surface to 20 m):
+/// at least 18 m from the others' tracks, beyond the potential's 16 m reach.
+fn trapped_scenario(policy: &str) -> Scenario {
+    let mut doc = serde_json::to_value(preset("paper-no-obstacles").unwrap()).unwrap();
+    doc["structure"]["leaders_m"] =
+        json!([[50.0, 30.0, 18.0], [50.0, 0.0, 10.0], [65.0, 0.0, 40.0], [35.0, 0.0, 40.0]]);
+    for (i, z) in [(1, 10.0), (2, 40.0), (3, 40.0)] {
+        doc["vehicles"][i]["initial"]["position_m"][2] = json!(z);
+    }
+    doc["obstacles"] = json!([{"box": {"min_m": [150, -12, -40], "max_m": [155, 12, 20]}}]);
+    doc["control"]["gains"]["gamma_gamma"] = json!(1000.0);
+    doc["control"]["trapped"] = json!({"range_m": 30, "duration_s": 20, "policy": policy});
+    scenario_from_json(&doc.to_string(), &Limits::default()).expect("a valid document")
+}
+
+struct Run {
+    summary: Summary,
+    events: Vec<(f64, usize, EventKind)>,
+    /// Vehicle 1's (t, depth, |thrust| + |stern| + |rudder|) at every step.
+    trace: Vec<(f64, f64, f64)>,
+}
+
+fn fly(policy: &str) -> Run {
+    let s = trapped_scenario(policy);
+    let mut world = World::new(&s, &Limits::default()).unwrap();
+    let (mut events, mut trace) = (Vec::new(), Vec::new());
+    while !world.is_done() {
+        world.step().unwrap();
+        let f = world.frame();
+        for e in world.events() {
+            if e.step == f.step {
+                events.push((e.t_s, e.vehicle, e.kind.clone()));
+            }
+        }
+        let v = &f.vehicles[1];
+        let c = &v.command;
+        trace.push((
+            f.t_s,
+            v.state.eta[2],
+            c.thrust_n.abs() + c.stern_rad.abs() + c.rudder_rad.abs(),
+        ));
+    }
+    Run { summary: world.summary(), events, trace }
+}
+
+fn others_converge(run: &Run, policy: &str) {
+    for i in [0, 2, 3] {
+        let f = run.summary.vehicles[i].formation.as_ref().unwrap();
+        assert!(!f.trapped, "{policy}: vehicle {i} trapped too");
+        assert!(f.converged_s.is_some(), "{policy}: vehicle {i} never converged");
+        assert!(
+            f.final_range_error_m.abs() < 0.05,
+            "{policy}: vehicle {i}: {}",
+            f.final_range_error_m
+        );
+        assert!(!f.collided, "{policy}: vehicle {i} hit the wall");
+    }
+}
+
+#[test]
+fn a_trapped_vehicle_coasts_under_coast() {
+    let run = fly("coast");
+    let f = run.summary.vehicles[1].formation.as_ref().unwrap();
+    assert!(f.trapped && !f.collided, "{f:?}");
+    let t_trap = f.trapped_s.expect("trapped_s");
+    assert!(f.surfaced_s.is_none());
+    assert!(run.events.iter().any(|(t, v, k)| *v == 1 && *k == EventKind::Trapped && *t == t_trap));
+    // From the step after the trap, no command at all.
+    let after: Vec<_> = run.trace.iter().filter(|(t, _, _)| *t > t_trap + 0.011).collect();
+    assert!(
+        !after.is_empty() && after.iter().all(|(_, _, c)| *c == 0.0),
+        "commands after the trap"
+    );
+    others_converge(&run, "coast");
+}
+
+#[test]
+fn a_trapped_vehicle_is_recalled_to_the_surface_under_surface() {
+    let run = fly("surface");
+    let f = run.summary.vehicles[1].formation.as_ref().unwrap();
+    assert!(f.trapped && !f.collided, "{f:?}");
+    let (t_trap, t_up) = (f.trapped_s.unwrap(), f.surfaced_s.expect("surfaced_s"));
+    println!("trapped at {t_trap:.2} s, surfaced at {t_up:.2} s");
+    assert!(t_up > t_trap && t_up - t_trap < 120.0, "{t_trap} → {t_up}");
+    assert!(run.events.iter().any(|(t, v, k)| *v == 1 && *k == EventKind::Surfaced && *t == t_up));
+    // It stays at the surface: within 1 m of it from then on, with the actuators off.
+    let after: Vec<_> = run.trace.iter().filter(|(t, _, _)| *t > t_up + 0.011).collect();
+    let deepest = after.iter().map(|(_, z, _)| *z).fold(f64::NEG_INFINITY, f64::max);
+    println!("deepest after surfacing: {deepest:.3} m");
+    assert!(deepest < 1.0, "sank to {deepest} m");
+    assert!(after.iter().all(|(_, _, c)| *c == 0.0));
+    others_converge(&run, "surface");
+}
+
+#[test]
+fn the_policy_defaults_to_coast_and_is_not_serialized_then() {
+    let mut doc: Value = serde_json::to_value(trapped_scenario("coast")).unwrap();
+    assert!(doc["control"]["trapped"].get("policy").is_none(), "{}", doc["control"]["trapped"]);
+    doc["control"]["trapped"]["policy"] = json!("replan_later");
+    let e = scenario_from_json(&doc.to_string(), &Limits::default()).unwrap_err();
+    assert!(e.to_string().contains("control.trapped.policy"), "{e}");
+}
