@@ -128,6 +128,17 @@ async fn a_controller_over_the_socket_gives_the_open_loop_run_and_its_replay_the
     let r = served.get(&format!("/api/v1/sessions/{id}/commands")).await;
     assert_eq!(r.status(), 200);
     assert_eq!(r.text().await.unwrap(), log);
+    for not_options in ["[]", "[true]", "3"] {
+        let r = served
+            .http
+            .post(format!("{}/api/v1/sessions/{id}/rerun", served.base))
+            .header("content-type", "application/json")
+            .body(not_options)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 400, "{not_options}: {}", r.text().await.unwrap());
+    }
     let r = served
         .http
         .post(format!("{}/api/v1/sessions/{id}/rerun", served.base))

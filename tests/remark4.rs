@@ -32,7 +32,12 @@ struct Run {
 }
 
 fn fly(policy: &str) -> Run {
-    let s = trapped_scenario(policy);
+    fly_for(policy, 300.0)
+}
+
+fn fly_for(policy: &str, duration_s: f64) -> Run {
+    let mut s = trapped_scenario(policy);
+    s.duration_s = duration_s;
     let mut world = World::new(&s, &Limits::default()).unwrap();
     let (mut events, mut trace) = (Vec::new(), Vec::new());
     while !world.is_done() {
@@ -104,10 +109,43 @@ fn a_trapped_vehicle_is_recalled_to_the_surface_under_surface() {
 }
 
 #[test]
-fn the_policy_defaults_to_coast_and_is_not_serialized_then() {
+fn the_policy_defaults_to_coast_is_not_serialized_then_and_is_checked() {
     let mut doc: Value = serde_json::to_value(trapped_scenario("coast")).unwrap();
     assert!(doc["control"]["trapped"].get("policy").is_none(), "{}", doc["control"]["trapped"]);
+    let mut differentiated = doc.clone();
+    differentiated["control"]["trapped"]["policy"] = json!("replan");
+    differentiated["control"]["derivatives"] = json!("differentiated");
+    let e = scenario_from_json(&differentiated.to_string(), &Limits::default()).unwrap_err();
+    assert!(e.to_string().contains("control.trapped.policy"), "{e}");
     doc["control"]["trapped"]["policy"] = json!("replan_later");
     let e = scenario_from_json(&doc.to_string(), &Limits::default()).unwrap_err();
     assert!(e.to_string().contains("control.trapped.policy"), "{e}");
+}
+
+#[test]
+fn a_trapped_vehicle_is_led_around_the_wall_and_back_under_replan() {
+    let run = fly("replan");
+    let f = run.summary.vehicles[1].formation.as_ref().unwrap();
+    let t_trap = f.trapped_s.expect("trapped_s");
+    let t_back = f.rejoined_s.expect("rejoined_s");
+    println!(
+        "trapped at {t_trap:.2} s, rejoined at {t_back:.2} s, final |r_e − c| {:.4} m, \
+         min clearance {:?}",
+        f.final_range_error_m, f.min_clearance_m
+    );
+    assert!(!f.trapped && !f.collided, "{f:?}");
+    assert!(t_back > t_trap);
+    assert!(
+        run.events.iter().any(|(t, v, k)| *v == 1 && *k == EventKind::Rejoined && *t == t_back)
+    );
+    // Back in formation in the last motion segment (the helix from 120 s): converged by its end.
+    let back = f.reconverged_s.last().copied().flatten();
+    println!("vehicle 1 converged {back:?} s into the last motion segment");
+    assert!(back.is_some(), "vehicle 1 never back in formation");
+    assert!(
+        f.final_theta_le_rad.abs() < 1f64.to_radians()
+            && f.final_psi_le_rad.abs() < 1f64.to_radians()
+    );
+    assert!(f.final_range_error_m.abs() < 0.05, "vehicle 1: {}", f.final_range_error_m);
+    others_converge(&run, "replan");
 }

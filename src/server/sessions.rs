@@ -231,13 +231,19 @@ pub async fn rerun_session(
     SessionId(id): SessionId,
     Body(body): Body,
 ) -> Result<Json<SessionInfo>, ApiError> {
-    // No body, or `null` (the document allows it), is no options.
+    // No body, or `null` (the document allows it), is no options; anything else must be an
+    // object (serde would also read a struct from an array).
     let options: RerunOptions = if body.iter().all(u8::is_ascii_whitespace) {
         RerunOptions::default()
     } else {
-        serde_json::from_slice::<Option<RerunOptions>>(&body)
-            .map_err(|e| ApiError::BadRequest(format!("the rerun's options: {e}")))?
-            .unwrap_or_default()
+        let bad = |e: String| ApiError::BadRequest(format!("the rerun's options: {e}"));
+        match serde_json::from_slice::<serde_json::Value>(&body).map_err(|e| bad(e.to_string()))? {
+            serde_json::Value::Null => RerunOptions::default(),
+            v @ serde_json::Value::Object(_) => {
+                serde_json::from_value(v).map_err(|e| bad(e.to_string()))?
+            }
+            _ => return Err(bad("expected an object or null".into())),
+        }
     };
     let replay = options.replay.unwrap_or(true);
     let old = find(&state, &caller, &id).await?;

@@ -112,6 +112,8 @@ struct FormationRecord {
     trapped_s: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     surfaced_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    rejoined_s: Option<f64>,
     v2_rate: Option<RateFitRecord>,
 }
 
@@ -215,6 +217,7 @@ impl From<&FormationSummary> for FormationRecord {
             trapped: f.trapped,
             trapped_s: f.trapped_s,
             surfaced_s: f.surfaced_s,
+            rejoined_s: f.rejoined_s,
             v2_rate: f.v2_rate.as_ref().map(RateFitRecord::from),
         }
     }
@@ -237,6 +240,7 @@ impl From<FormationRecord> for FormationSummary {
             trapped: r.trapped,
             trapped_s: r.trapped_s,
             surfaced_s: r.surfaced_s,
+            rejoined_s: r.rejoined_s,
             v2_rate: r.v2_rate.map(Into::into),
         }
     }
@@ -310,6 +314,7 @@ enum EventKindRecord {
     ClampEnd,
     Trapped,
     Surfaced,
+    Rejoined,
     CommandHeld,
     PacketLost,
     ControllerLog { log: String },
@@ -342,6 +347,7 @@ impl From<&Event> for EventRecord {
             K::ClampEnd => EventKindRecord::ClampEnd,
             K::Trapped => EventKindRecord::Trapped,
             K::Surfaced => EventKindRecord::Surfaced,
+            K::Rejoined => EventKindRecord::Rejoined,
             K::CommandHeld => EventKindRecord::CommandHeld,
             K::PacketLost => EventKindRecord::PacketLost,
             K::ControllerLog { log } => EventKindRecord::ControllerLog { log: log.clone() },
@@ -365,6 +371,7 @@ impl From<EventRecord> for Event {
             R::ClampEnd => EventKind::ClampEnd,
             R::Trapped => EventKind::Trapped,
             R::Surfaced => EventKind::Surfaced,
+            R::Rejoined => EventKind::Rejoined,
             R::CommandHeld => EventKind::CommandHeld,
             R::PacketLost => EventKind::PacketLost,
             R::ControllerLog { log } => EventKind::ControllerLog { log },

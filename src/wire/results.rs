@@ -116,6 +116,9 @@ pub struct FormationSummary {
     /// When, recalled (`trapped.policy: surface`), it reached the surface [s].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub surfaced_s: Option<f64>,
+    /// When, re-planned (`trapped.policy: replan`), it rejoined its node [s].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rejoined_s: Option<f64>,
     /// Exponential-rate fit of this vehicle's V₂ (compare with `lambda_per_s`).
     pub v2_rate: Option<RateFit>,
 }
@@ -194,6 +197,7 @@ impl From<&world::FormationSummary> for FormationSummary {
             trapped: f.trapped,
             trapped_s: f.trapped_s,
             surfaced_s: f.surfaced_s,
+            rejoined_s: f.rejoined_s,
             v2_rate: f.v2_rate.as_ref().map(RateFit::from),
         }
     }
@@ -254,6 +258,8 @@ pub enum EventKind {
     Trapped,
     /// A recalled vehicle (`trapped.policy: surface`) reached the surface.
     Surfaced,
+    /// A re-planned vehicle (`trapped.policy: replan`) is back with its node's leader.
+    Rejoined,
     /// No external command came in time (`on_timeout: hold`): the last one stays in force.
     CommandHeld,
     /// A sample of the acoustic link due for this vehicle was lost; it keeps the last one.
@@ -298,6 +304,7 @@ impl From<&world::EventKind> for EventKind {
             K::ClampEnd => Self::ClampEnd,
             K::Trapped => Self::Trapped,
             K::Surfaced => Self::Surfaced,
+            K::Rejoined => Self::Rejoined,
             K::CommandHeld => Self::CommandHeld,
             K::PacketLost => Self::PacketLost,
             K::ControllerLog { log } => {

@@ -230,6 +230,9 @@ pub enum TrappedPolicy {
     /// to the surface on the REMUS autopilot (`world::recovery`), then stops there to be
     /// recovered.
     Surface,
+    /// Remark 4's re-plan: a new virtual leader around the obstacle the vehicle knows, then
+    /// back to its node (`world::recovery`); the vehicle flies the law all along.
+    Replan,
 }
 
 impl TrappedPolicy {

@@ -1,7 +1,7 @@
 //! Range checks that make a run meaningful and safe; every problem is reported with its path.
 
 use super::{Disturbances, FieldError, Scenario, ScenarioError};
-use crate::sim::control::formation::{Derivatives, GainSchedule};
+use crate::sim::control::formation::{Derivatives, GainSchedule, TrappedPolicy};
 use crate::sim::control::{AutopilotGains, AutopilotSchedule, External};
 use crate::sim::control::{Control, Formation, OpenLoop, push_key};
 use crate::sim::model::PlantKind;
@@ -537,6 +537,16 @@ fn check_formation(c: &mut Checker, f: &Formation, dt_s: f64) {
     }
     if !(g.gamma_gamma.is_finite() && g.gamma_gamma >= 0.0) {
         c.err("control.gains.gamma_gamma", "must be a finite number ≥ 0");
+    }
+    if let Some(rule) = &f.trapped
+        && rule.policy == TrappedPolicy::Replan
+        && f.derivatives == Derivatives::Differentiated
+    {
+        c.err(
+            "control.trapped.policy",
+            "`replan` needs derivatives `command_filter` (the verification mode differentiates \
+             the structure's own leaders)",
+        );
     }
     let p = &f.potential;
     if c.positive("control.potential.a_m", p.a_m) && !(p.b_m.is_finite() && p.b_m >= p.a_m) {

@@ -43,6 +43,8 @@ pub enum EventKind {
     Trapped,
     /// A recalled vehicle (`trapped.policy: surface`) reached the surface.
     Surfaced,
+    /// A re-planned vehicle (`trapped.policy: replan`) is back with its node's leader.
+    Rejoined,
     /// No external command came in time (`on_timeout: hold`): the last one stays in force.
     CommandHeld,
     /// A sample of the acoustic link due for this vehicle was lost; it keeps the last one.

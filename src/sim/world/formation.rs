@@ -8,7 +8,7 @@ use super::events::{Event, EventKind};
 use super::external::LeaderObservation;
 use super::obstacles::{Obstacle, Sonar};
 use super::prediction;
-use super::recovery::Recall;
+use super::recovery::{DETOUR_MARGIN_M, Recall, Replan, plan_detour};
 use super::structure::VirtualStructure;
 use crate::sim::control::CommandFilter;
 use crate::sim::control::formation::{
@@ -42,6 +42,10 @@ struct VehicleControl {
     recall: Option<Box<Recall>>,
     /// When it reached the surface [s].
     surfaced_at_s: Option<f64>,
+    /// Its re-planned leader (`trapped.policy: replan`, once trapped, until it rejoins).
+    replan: Option<Box<Replan>>,
+    /// When it rejoined its node after a re-plan [s].
+    rejoined_at_s: Option<f64>,
 }
 
 /// The formation controller of a world.
@@ -98,6 +102,8 @@ impl FormationRun {
             trapped_at_s: None,
             recall: None,
             surfaced_at_s: None,
+            replan: None,
+            rejoined_at_s: None,
         };
         let n_obstacles = obstacles.len();
         Self {
@@ -116,10 +122,11 @@ impl FormationRun {
         }
     }
 
-    /// Vehicle `i`'s Remark 4 times: when it was trapped, when it reached the surface [s].
-    pub(super) fn trap_times(&self, i: usize) -> (Option<f64>, Option<f64>) {
+    /// Vehicle `i`'s Remark 4 times: when it was trapped, reached the surface, rejoined its
+    /// node [s].
+    pub(super) fn trap_times(&self, i: usize) -> (Option<f64>, Option<f64>, Option<f64>) {
         let vc = &self.vehicles[i];
-        (vc.trapped_at_s, vc.surfaced_at_s)
+        (vc.trapped_at_s, vc.surfaced_at_s, vc.rejoined_at_s)
     }
 
     /// The link's samples sent after the launch one and lost, over all vehicles; `None`
@@ -232,6 +239,20 @@ impl FormationRun {
         let r_nb = trig.rotation();
         let push =
             |events: &mut Vec<Event>, kind| events.push(Event { step, t_s, vehicle: i, kind });
+        // Remark 4's re-plan: past its back-off, a re-planned vehicle follows its new leader
+        // until it rejoins.
+        let detouring = self.vehicles[i].replan.as_mut().filter(|r| !r.backing_off());
+        let leader = match detouring.map(|r| r.advance(self.dt_s, &leader)) {
+            None => leader,
+            Some(Some(replanned)) => replanned,
+            Some(None) => {
+                let vc = &mut self.vehicles[i];
+                vc.replan = None;
+                vc.rejoined_at_s = Some(t_s);
+                push(events, EventKind::Rejoined);
+                leader
+            }
+        };
 
         // Sonar: Ω_i only grows ("up to time t"); clearances to every obstacle for the metrics.
         let vc = &mut self.vehicles[i];
@@ -278,7 +299,11 @@ impl FormationRun {
             // steered to a stop: thrust and fins go to zero and it coasts (`coast`), or it is
             // recalled to the surface on the autopilot (`surface`, Remark 4).
             _ if trapped => match self.vehicles[i].recall.as_mut() {
-                None => Actuators::default(),
+                None => self.vehicles[i]
+                    .replan
+                    .as_mut()
+                    .and_then(|r| r.back_off_command(plant, state))
+                    .unwrap_or_default(),
                 Some(recall) => {
                     let (command, surfaced) = recall.command(plant, state);
                     if surfaced {
@@ -317,9 +342,26 @@ impl FormationRun {
                 if eval.u_d_clamped { EventKind::ClampStart } else { EventKind::ClampEnd },
             );
         }
-        // Assumption 3: trapped once r_e has stayed above the threshold while a potential acts.
+        // Remark 4's re-plan: backed off out of the potential's reach, it gets its detour (none
+        // possible: it stays trapped and coasts).
+        if let Some(r) = vc.replan.as_mut().filter(|r| r.backing_off()) {
+            let reach = self.spec.potential.reach_m();
+            if self.clearances[r.obstacle] >= reach + DETOUR_MARGIN_M {
+                let node = self.structure.leader(i, t_s);
+                match plan_detour(&p, &node.position, &self.obstacles[r.obstacle], reach) {
+                    Some(w) => {
+                        r.begin_detour(&p, w);
+                        vc.trapped = false;
+                    }
+                    None => vc.replan = None,
+                }
+            }
+        }
+        // Assumption 3: trapped once r_e has stayed above the threshold while a potential acts
+        // (not while the vessel re-plans the vehicle: it is steering it).
         if let Some(rule) = self.spec.trapped
             && !vc.trapped
+            && vc.replan.is_none()
         {
             if eval.r_e > rule.range_m && eval.potential_sum > 0.0 {
                 let since = *vc.trapped_since_s.get_or_insert(t_s);
@@ -327,9 +369,25 @@ impl FormationRun {
                     vc.trapped = true;
                     vc.trapped_at_s = Some(t_s);
                     push(events, EventKind::Trapped);
-                    if rule.policy == TrappedPolicy::Surface {
-                        let recall = Recall::new(&p, state.eta[5], &self.points, self.dt_s);
-                        vc.recall = Some(Box::new(recall));
+                    match rule.policy {
+                        TrappedPolicy::Coast => {}
+                        TrappedPolicy::Surface => {
+                            let recall = Recall::new(&p, state.eta[5], &self.points, self.dt_s);
+                            vc.recall = Some(Box::new(recall));
+                        }
+                        TrappedPolicy::Replan => {
+                            // Around the nearest obstacle it knows, once it has backed off.
+                            let nearest = (0..self.obstacles.len())
+                                .filter(|k| vc.detected_mask & (1u64 << k) != 0)
+                                .min_by(|a, b| self.clearances[*a].total_cmp(&self.clearances[*b]));
+                            if let Some(k) = nearest {
+                                let q = self.obstacles[k].closest(&p).point;
+                                let node = self.structure.leader(i, t_s);
+                                let motion = (node.u, self.spec.gains.c_m);
+                                let r = Replan::new(k, &p, state.eta[5], &q, motion, self.dt_s);
+                                vc.replan = Some(Box::new(r));
+                            }
+                        }
                     }
                 }
             } else {

@@ -715,7 +715,7 @@ impl World {
         if let Controller::Formation(run) = &self.controller {
             for (i, v) in summary.vehicles.iter_mut().enumerate() {
                 if let Some(f) = v.formation.as_mut() {
-                    (f.trapped_s, f.surfaced_s) = run.trap_times(i);
+                    (f.trapped_s, f.surfaced_s, f.rejoined_s) = run.trap_times(i);
                 }
             }
         }

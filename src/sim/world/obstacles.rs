@@ -26,6 +26,32 @@ pub enum Obstacle {
     Box(Cuboid),
 }
 
+impl Obstacle {
+    /// A centre of the shape at the depth `z_m` where it is unbounded in depth [m], NED, and its
+    /// extent from there along the unit direction `d` (the support function h(d) = max over the
+    /// shape of (x − centre)·d) [m]; infinite along an unbounded axis.
+    pub fn centre_and_extent(&self, z_m: f64, d: &Vector3<f64>) -> (Vector3<f64>, f64) {
+        match self {
+            Obstacle::Sphere(s) => (Vector3::from(s.center_m), s.radius_m),
+            Obstacle::Box(b) => {
+                let lo = Vector3::from(b.min_m);
+                let hi = Vector3::from(b.max_m);
+                let half = (hi - lo) / 2.0;
+                ((lo + hi) / 2.0, half.x * d.x.abs() + half.y * d.y.abs() + half.z * d.z.abs())
+            }
+            Obstacle::Cylinder(c) => {
+                let (z, half_z) = match (c.z_min_m, c.z_max_m) {
+                    (Some(top), Some(bottom)) => ((top + bottom) / 2.0, (bottom - top) / 2.0),
+                    _ => (z_m, f64::INFINITY),
+                };
+                let vertical = if d.z == 0.0 { 0.0 } else { half_z * d.z.abs() };
+                let centre = Vector3::new(c.center_m[0], c.center_m[1], z);
+                (centre, c.radius_m * d.x.hypot(d.y) + vertical)
+            }
+        }
+    }
+}
+
 /// `{"center_m": [x, y, z], "radius_m": R}`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

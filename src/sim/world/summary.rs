@@ -71,6 +71,8 @@ pub struct FormationSummary {
     pub trapped_s: Option<f64>,
     /// When, recalled (`trapped.policy: surface`), it reached the surface [s].
     pub surfaced_s: Option<f64>,
+    /// When, re-planned (`trapped.policy: replan`), it rejoined its node [s].
+    pub rejoined_s: Option<f64>,
     /// Exponential-rate fit of this vehicle's V₂ (compare with `lambda_per_s`).
     pub v2_rate: Option<RateFit>,
 }
@@ -154,6 +156,7 @@ impl Summary {
                             trapped: last.trapped,
                             trapped_s: None,
                             surfaced_s: None,
+                            rejoined_s: None,
                             v2_rate: m.vehicle_fit(vehicle),
                         }
                     }),
