@@ -4,6 +4,8 @@
 //! errors), its seeding and its independence from the fix noise; and the formation against
 //! the channel the issue names (TDMA slots of 0.5 s, 20 % loss) with 4 and 16 vehicles.
 
+mod common;
+
 use serde_json::{Value, json};
 use shoal::sim::scenario::{Limits, Scenario, preset, scenario_from_json};
 use shoal::sim::world::{EventKind, World};
@@ -220,21 +222,9 @@ fn a_sweep_of_the_channel_counts_the_packets() {
     let sweep = json!({"base": base, "vary": [
         {"path": "disturbances.acoustic_link.loss_probability", "values": [0.0, 0.5]},
         {"path": "disturbances.acoustic_link.slot_s", "values": [0.1, 0.2]}]});
-    let dir = std::env::temp_dir();
-    let file = dir.join(format!("shoal-channel-sweep-{}.json", std::process::id()));
-    let out = dir.join(format!("shoal-channel-sweep-{}.csv", std::process::id()));
-    std::fs::write(&file, sweep.to_string()).unwrap();
-    let run = std::process::Command::new(env!("CARGO_BIN_EXE_shoal"))
-        .args(["sweep"])
-        .arg(&file)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    let text = std::fs::read_to_string(&out).unwrap();
-    std::fs::remove_file(&file).ok();
-    std::fs::remove_file(&out).ok();
+    let dir = std::env::temp_dir().join(format!("shoal-channel-sweep-{}", std::process::id()));
+    let text = common::cli_sweep_csv(&sweep, &dir);
+    std::fs::remove_dir_all(&dir).ok();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     assert_eq!(&header[header.len() - 3..], ["packets_sent", "packets_lost", "reason"]);

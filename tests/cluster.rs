@@ -190,23 +190,6 @@ fn sweep_doc(samples: u64) -> Value {
     })
 }
 
-/// `shoal sweep` on `doc`: the CSV.
-fn cli_sweep(doc: &Value, dir: &Path) -> String {
-    let file = dir.join("sweep.json");
-    std::fs::write(&file, doc.to_string()).unwrap();
-    let out = dir.join("results.csv");
-    let run = Command::new(env!("CARGO_BIN_EXE_shoal"))
-        .arg("sweep")
-        .arg(&file)
-        .arg("--out")
-        .arg(&out)
-        .args(["--workers", "1"])
-        .output()
-        .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    std::fs::read_to_string(out).unwrap()
-}
-
 /// `shoal run` on `doc`: the trajectory CSV.
 fn cli_run(doc: &Value, dir: &Path) -> String {
     String::from_utf8(common::cli_trajectory(doc, dir, "csv")).unwrap()
@@ -285,7 +268,7 @@ async fn a_killed_worker_loses_nothing_and_the_results_are_the_single_node_ones(
     assert_eq!(variants.len(), 200, "no variant missing or twice");
     let want: Vec<String> = (0..200).map(|k| k.to_string()).collect();
     assert_eq!(variants, want);
-    assert_eq!(csv, cli_sweep(&sweep, &svc.dir), "the cluster's results are the CLI's");
+    assert_eq!(csv, common::cli_sweep_csv(&sweep, &svc.dir), "the cluster's results are the CLI's");
     let mut unpaced = session.clone();
     unpaced["realtime_factor"] = Value::Null;
     let reference = cli_run(&unpaced, &svc.dir);
@@ -391,7 +374,7 @@ async fn an_api_node_killed_mid_run_follows_its_work_again_after_a_restart() {
     }
     api.wait_for(&format!("/api/v1/sweeps/{sweep_id}"), 60, |v| v["status"] == "completed").await;
     let csv = api.text(&format!("/api/v1/sweeps/{sweep_id}/results?format=csv")).await;
-    assert_eq!(csv, cli_sweep(&sweep, &svc.dir));
+    assert_eq!(csv, common::cli_sweep_csv(&sweep, &svc.dir));
     worker.stop();
     api.stop();
 }
@@ -414,7 +397,7 @@ async fn a_restored_sweep_whose_variants_were_lost_is_published_again() {
     let worker = svc.node("worker", &["--workers", "1"]);
     api.wait_for(&format!("/api/v1/sweeps/{sweep_id}"), 60, |v| v["status"] == "completed").await;
     let csv = api.text(&format!("/api/v1/sweeps/{sweep_id}/results?format=csv")).await;
-    assert_eq!(csv, cli_sweep(&sweep, &svc.dir));
+    assert_eq!(csv, common::cli_sweep_csv(&sweep, &svc.dir));
     worker.stop();
     api.stop();
 }

@@ -5,6 +5,8 @@
 //! water; at the velocity over ground (`ground`, the paper's still-water assumption) it does
 //! not — the failure is asserted too, so that it stays documented.
 
+mod common;
+
 use serde_json::{Value, json};
 use shoal::sim::scenario::{Limits, preset, scenario_from_json};
 use shoal::sim::world::World;
@@ -136,17 +138,11 @@ fn the_current_observer_learns_the_current_and_still_water_is_unchanged() {
 #[test]
 fn the_current_sweep_converges_wherever_the_opening_manoeuvre_survives() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let out = std::env::temp_dir().join(format!("shoal-current-sweep-{}.csv", std::process::id()));
-    let run = std::process::Command::new(env!("CARGO_BIN_EXE_shoal"))
-        .arg("sweep")
-        .arg(root.join("examples/current-sweep.json"))
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    let text = std::fs::read_to_string(&out).unwrap();
-    std::fs::remove_file(&out).ok();
+    let example = std::fs::read_to_string(root.join("examples/current-sweep.json")).unwrap();
+    let doc: Value = serde_json::from_str(&example).unwrap();
+    let dir = std::env::temp_dir().join(format!("shoal-current-sweep-{}", std::process::id()));
+    let text = common::cli_sweep_csv(&doc, &dir);
+    std::fs::remove_dir_all(&dir).ok();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();

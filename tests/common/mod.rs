@@ -38,6 +38,24 @@ pub fn cli_trajectory(doc: &serde_json::Value, dir: &Path, ext: &str) -> Vec<u8>
     std::fs::read(out).unwrap()
 }
 
+/// `shoal sweep DOC --out results.csv --workers 1` in `dir` (created if need be): the results
+/// CSV.
+pub fn cli_sweep_csv(doc: &serde_json::Value, dir: &Path) -> String {
+    std::fs::create_dir_all(dir).unwrap();
+    let (file, out) = (dir.join("sweep.json"), dir.join("results.csv"));
+    std::fs::write(&file, doc.to_string()).unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_shoal"))
+        .arg("sweep")
+        .arg(&file)
+        .arg("--out")
+        .arg(&out)
+        .args(["--workers", "1"])
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    std::fs::read_to_string(out).unwrap()
+}
+
 /// 2 gains × `samples` draws of the four vehicles' start, the paper scenario cut to
 /// `duration_s`.
 pub fn small_sweep(duration_s: f64, samples: u64) -> serde_json::Value {
