@@ -1,14 +1,15 @@
 // Shoal dashboard: talks only to the public REST + WebSocket API (api/README.md).
 // app.js wires the page; run.js holds a run's series, charts.js the uPlot charts (Figs. 2–4,
 // V₂, clearance, actuators), view3d.js the three.js view (Fig. 1), sweeps.js the sweep view,
-// control.js the external controller's status and log.
+// control.js the external controller's status and log, operator.js the operator panel.
 import { Run, loadRun } from './run.js';
-import { ChartSet, buildLayout, colour, composeCanvas, downloadCanvas } from './charts.js';
+import { ChartSet, MARKERS, buildLayout, colour, composeCanvas, downloadCanvas } from './charts.js';
 import { createView, ned } from './view3d.js';
 import { initSweeps } from './sweeps.js';
 import { showProblem as renderProblem } from './problem.js';
 import { sessionEnded } from './status.js';
 import { ControllerLog, controlStatus, controlUrl, isExternal } from './control.js';
+import { OperatorPanel } from './operator.js';
 
 const API = '/api/v1';
 
@@ -26,6 +27,9 @@ const el = {
   controlUrl: $('control-url'), controlCopy: $('control-copy'),
   ctlPanel: $('ctl-panel'), ctlLog: $('ctl-log'), ctlCount: $('ctl-count'),
 };
+// The operator panel's elements: ids `op-…` in index.html.
+const opEl = Object.fromEntries(['panel', 'reason', 'fields', 'recall', 'at', 'ox', 'oy', 'oz', 'or', 'ahead', 'add', 'rm',
+  'remove', 'nv', 'nx', 'ny', 'nz', 'node', 'mu', 'mp', 'my', 'mr', 'motion', 'reply', 'applied'].map((k) => [k, $(`op-${k}`)]));
 
 // ---------------------------------------------------------------- REST helpers
 
@@ -166,8 +170,11 @@ const state = {
 };
 let charts = new ChartSet(el.charts, [new Run({ name: '', n: 0 })], { live: true });
 const ctlLog = new ControllerLog({ panel: el.ctlPanel, list: el.ctlLog, count: el.ctlCount, max: 200 });
+const operator = new OperatorPanel({ el: opEl, api });
 window.__shoal = {
-  state, view, charts: () => charts, chartDefs: () => charts.defs, runs: () => state.runs,
+  state, view, charts: () => charts, chartDefs: () => charts.defs, runs: () => state.runs, operator,
+  /** The marker events (Run.events) of the runs shown. */
+  events: () => state.runs.flatMap((r) => r.events),
 };
 Object.defineProperties(window.__shoal, {
   /** The Controller log's entries, newest first (at most 200). */
@@ -221,6 +228,13 @@ function swatch(text, col, cls = '') {
   return s;
 }
 
+/** A chart legend's key for an event marker: a thin vertical line. */
+function markKey(text, col) {
+  const s = swatch(text, col, 'mark');
+  s.title = 'a vertical line on the time axes; hover it on a chart for what happened';
+  return s;
+}
+
 function lineKey(text, cls) {
   const s = document.createElement('span');
   const i = document.createElement('i');
@@ -249,6 +263,11 @@ function legends(runs) {
     if (formation) el.chartLegend.append(lineKey('reference (leader)', 'dashed'));
     el.chartLegend.append(swatch('saturated', 'rgba(0,0,0,0.15)'));
   }
+  const kinds = new Set(runs.flatMap((r) => r.events.map((e) => e.kind)));
+  for (const [kind, [col, , , text]] of Object.entries(MARKERS)) {
+    if (text && (kinds.has(kind) || (kind === 'surfaced' && kinds.has('rejoined')))) el.chartLegend.append(markKey(text, col));
+  }
+  state.markerKinds = kinds;
   if (formation) el.legend.append(lineKey('leaders (virtual structure)', 'solid grey'));
   if (runs.some((r) => r.hasObstacles)) el.legend.append(swatch('obstacle (orange: seen by sonar)', '#8899aa'));
 }
@@ -392,6 +411,7 @@ async function openStream(id, scenario) {
   });
   stopControl();
   ctlLog.clear(state.external);
+  operator.reset(null);
   const every = Math.max(1, Math.floor(Number(el.every.value) || 1));
   const url = await streamUrl(id, `every=${every}`);
   if (state.id !== id || state.ws) return; // another stream was opened meanwhile
@@ -418,6 +438,7 @@ async function openStream(id, scenario) {
         view.reset(msg.n_vehicles, Math.min(maxPoints, 200000), scenario);
         setCharts([run], true);
         setControls(live);
+        operator.reset({ id, n: msg.n_vehicles, scenario, run, status: msg.status });
         setStatus(`Streaming ${msg.scenario} (${id.slice(0, 8)})`);
         updateProgress(); // an external session may wait for its controller before any frame
         if (live) watchControl(id);
@@ -438,6 +459,7 @@ async function openStream(id, scenario) {
       }
       case 'event':
         ctlLog.push(msg); // controller_log, command_held (drawn from loop())
+        if (state.run?.pushEvent(msg)) markerEvent(msg); // drawn with the charts
         break;
       case 'gap':
         setStatus(`Skipped ${msg.skipped_frames} frames (the page fell behind)`);
@@ -454,6 +476,7 @@ async function openStream(id, scenario) {
         if (el.follow.checked) view.fitAll(); // the whole run, as in the paper's Fig. 1
         setControls(false);
         stopControl();
+        operator.setStatus(msg.status);
         setStatus(`Session ${id.slice(0, 8)} ${state.status}`);
         state.dirty = true;
         state.forceDraw = true;
@@ -472,8 +495,26 @@ async function openStream(id, scenario) {
     }
   };
   ws.onclose = () => {
-    if (!state.ended) { setStatus('Stream closed'); setControls(false); stopControl(); }
+    if (!state.ended) { setStatus('Stream closed'); setControls(false); stopControl(); operator.setStatus(null, { closed: true }); }
   };
+}
+
+/** A marker event of the live run (Run.pushEvent kept it): the charts redraw with it; an
+ *  operator's obstacle appears in (or leaves) the 3D view; a new kind gets a legend key. */
+function markerEvent(msg) {
+  state.dirty = true;
+  if (msg.kind === 'operator') {
+    const c = msg.command;
+    if (c?.type === 'add_obstacle' && msg.obstacle != null) {
+      view.addObstacle(msg.obstacle, c.obstacle);
+      // The first obstacle of a run without any: the clearance chart appears.
+      if (charts.defs.find((d) => d.id === 'c-clear')?.hidden) { setCharts(state.runs, true); state.forceDraw = true; }
+    } else if (c?.type === 'remove_obstacle') {
+      view.removeObstacle(c.obstacle);
+    }
+    operator.applied(msg);
+  }
+  if (!state.markerKinds?.has(msg.kind)) legends(state.runs);
 }
 
 function loop() {
@@ -483,6 +524,7 @@ function loop() {
     state.dirty = false;
     state.forceDraw = false;
     updateProgress();
+    if (state.mode === 'live') operator.tick(state.lastFrame); // at the charts' pace
     const dt = performance.now() - t0;
     p.draws++;
     p.drawMs += dt;
@@ -509,6 +551,7 @@ async function compare(idA, idB) {
   closeStream();
   stopControl();
   ctlLog.clear();
+  operator.reset(null);
   setControls(false);
   el.compare.disabled = true;
   setStatus('Loading the two runs…');

@@ -14,6 +14,16 @@ const STYLE = {
   ref: [[[5, 4], 1], [[1.5, 3], 1.25]], // live: dashed; compare: dotted (both runs)
 };
 export const REDRAW_MS = 250;
+/** Event markers (Run.events) by kind: [colour, width, dash] and the legend's words. */
+export const MARKERS = {
+  operator: ['#6a3d9a', 1.5, [], 'operator command'],
+  trapped: ['#b3261e', 1.25, [], 'trapped'],
+  collision_start: ['#b3261e', 1, [3, 2], 'contact'],
+  surfaced: ['#00785a', 1.25, [], 'surfaced / rejoined'],
+  rejoined: ['#00785a', 1.25, [], null],
+  obstacle_detected: ['rgba(230,159,0,0.6)', 1, [2, 3], 'obstacle detected'],
+};
+const LABEL_ROWS = 3; // labels are stacked this deep at the top of a chart, then left out
 const EXPORT_W = 800, EXPORT_H = 360;
 
 /**
@@ -135,6 +145,7 @@ export class ChartSet {
     this.visible = new Set();
     this.dirty = new Set();
     this.lastDraw = 0;
+    this.marks = new WeakMap(); // uPlot → [[x (CSS px in the plot), event], ...] drawn last
     this.io = new IntersectionObserver((entries) => {
       for (const e of entries) {
         const id = e.target.id;
@@ -213,7 +224,8 @@ export class ChartSet {
       legend: { show: false },
       cursor: { drag: { x: true, y: false }, sync: { key: 'shoal' } },
       series: [{ label: 't' }, ...def.series],
-      hooks: {},
+      // Event markers are drawn with the chart (each redraw), never per frame.
+      hooks: { draw: [(u) => this.drawMarkers(u)], setCursor: [(u) => this.markerTitle(u)] },
     };
     if (spec.log) {
       opts.scales.y = {
@@ -296,6 +308,73 @@ export class ChartSet {
     g.restore();
   }
 
+  /** The runs' marker events as thin vertical lines, each labelled at the top (in up to
+   *  LABEL_ROWS rows; a label that finds no room is left out, its line stays). The host gets
+   *  `data-markers` and `data-operator-markers`: how many are drawn (for tests). */
+  drawMarkers(u) {
+    const { min, max } = u.scales.x;
+    const g = u.ctx;
+    const { left, top, width, height } = u.bbox;
+    const pr = uPlot.pxRatio || 1;
+    const shown = [];
+    let ops = 0;
+    const rowEnd = new Array(LABEL_ROWS).fill(-Infinity);
+    const rowH = 11 * pr;
+    g.save();
+    g.beginPath(); g.rect(left, top, width, height); g.clip();
+    g.font = `${10 * pr}px system-ui, sans-serif`;
+    g.textAlign = 'left'; // uPlot leaves its axes' alignment on the context
+    g.textBaseline = 'top';
+    const labels = []; // drawn after every line, so that no line crosses a label
+    this.runs.forEach((run, ri) => {
+      for (const e of run.events) {
+        if (!(e.t >= min && e.t <= max)) continue;
+        const [col, w, dash] = MARKERS[e.kind];
+        const x = Math.round(u.valToPos(e.t, 'x', true)) + 0.5;
+        g.strokeStyle = col;
+        g.lineWidth = w * pr;
+        g.setLineDash((ri ? [6, 3] : dash).map((d) => d * pr)); // run B's dashed, as its lines
+        g.beginPath(); g.moveTo(x, top); g.lineTo(x, top + height); g.stroke();
+        shown.push([u.valToPos(e.t, 'x'), e]);
+        if (e.kind === 'operator') ops++;
+        if (e.label) labels.push([x, col, run.tag ? `${run.tag} ${e.label}` : e.label]);
+      }
+    });
+    labels.sort((a, b) => a[0] - b[0]); // two runs' events interleave
+    for (const [x, col, text] of labels) {
+      const tw = g.measureText(text).width + 4 * pr;
+      // Right of the line; left of it near the right edge.
+      const tx = x + tw + 2 * pr > left + width ? x - tw - 1 * pr : x + 1 * pr;
+      const r = rowEnd.findIndex((end) => end < tx);
+      if (r < 0) continue;
+      const ty = top + 1 * pr + r * rowH;
+      g.fillStyle = 'rgba(255,255,255,0.8)';
+      g.fillRect(tx, ty, tw, rowH - pr);
+      g.fillStyle = col;
+      g.fillText(text, tx + 2 * pr, ty + 0.5 * pr);
+      rowEnd[r] = Math.max(x, tx + tw);
+    }
+    g.restore();
+    this.marks.set(u, shown);
+    const host = u.root.parentElement;
+    if (host) {
+      host.dataset.markers = String(shown.length);
+      host.dataset.operatorMarkers = String(ops);
+    }
+  }
+
+  /** The plot's tooltip: the marker under the cursor (within 4 px), if any. */
+  markerTitle(u) {
+    const l = u.cursor.left;
+    let best = null, bd = 4;
+    for (const [x, e] of this.marks.get(u) ?? []) {
+      const d = Math.abs(x - l);
+      if (d <= bd) { bd = d; best = e; }
+    }
+    const title = best ? best.text : '';
+    if (u.over.title !== title) u.over.title = title;
+  }
+
   /** New frames arrived (live): redraw visible charts, at most every REDRAW_MS. */
   update(force = false) {
     const now = performance.now();
@@ -347,6 +426,12 @@ export class ChartSet {
     if (ref) {
       const [dash, width] = STYLE.ref[compare ? 1 : 0];
       items.push({ text: `${ref} (reference)`, colour: '#333', dash, width });
+    }
+    for (const [kind, [col, width, dash, text]] of Object.entries(MARKERS)) {
+      const kinds = kind === 'surfaced' ? ['surfaced', 'rejoined'] : [kind];
+      if (text && this.runs.some((r) => r.events.some((e) => kinds.includes(e.kind)))) {
+        items.push({ text: `${text} (marker)`, colour: col, dash, width });
+      }
     }
     if (d.spec.bands) {
       items.push({ text: compare ? 'saturated: grey = A, hatched = B; strips: which vehicle' : 'saturated (shaded); strips: which vehicle', colour: 'rgba(0,0,0,0.15)', swatch: true });

@@ -1,7 +1,7 @@
 // A problem+json answer (RFC 9457) shown in an error box: one line with the status, then each
 // field problem with its JSON path. The scenario editor and the sweep editor both use it.
 
-/** Fills `box` with `problem` (answer of HTTP `status`) and marks `input` invalid. */
+/** Fills `box` with `problem` (answer of HTTP `status`) and marks `input` (if any) invalid. */
 export function showProblem(box, input, problem, status) {
   box.className = 'errors';
   box.replaceChildren();
@@ -26,5 +26,5 @@ export function showProblem(box, input, problem, status) {
     }
     box.append(ul);
   }
-  input.setAttribute('aria-invalid', 'true');
+  input?.setAttribute('aria-invalid', 'true');
 }

@@ -46,6 +46,61 @@ const KEYS = Object.keys(QUANTITIES);
 export const WRAPPED = ['psi', 'psi_l'];
 const MIN_KEYS = KEYS.filter((k) => QUANTITIES[k][1] === 'min');
 
+/** Stream events kept as markers on the charts' time axes (`Run.pushEvent`). */
+export const MARKER_KINDS = new Set(['operator', 'trapped', 'surfaced', 'rejoined', 'collision_start', 'obstacle_detected']);
+/** Markers kept per run; operator commands are kept beyond it (there are few of them). */
+const MAX_EVENTS = 1000;
+
+const fmt = (x, d = 1) => (Number.isFinite(x) ? x.toFixed(d) : '?');
+const vec = (p) => `(${(p ?? []).map((x) => fmt(x)).join(', ')})`;
+
+/** An obstacle entry of a document in a few words: "sphere r = 5.0 m at (1.0, 2.0, 3.0)". */
+export function obstacleText(ob) {
+  if (ob?.sphere) return `sphere r = ${fmt(ob.sphere.radius_m)} m at ${vec(ob.sphere.center_m)}`;
+  if (ob?.cylinder) return `cylinder r = ${fmt(ob.cylinder.radius_m)} m at ${vec(ob.cylinder.center_m)}`;
+  if (ob?.box) return `box ${vec(ob.box.min_m)}–${vec(ob.box.max_m)}`;
+  return 'obstacle';
+}
+
+/** What an operator command (as the API echoes it) does: [short label, sentence]. */
+export function commandText(c, obstacle) {
+  switch (c?.type) {
+    case 'recall': return [`recall ${c.vehicle}`, `recall vehicle ${c.vehicle}`];
+    case 'set_node': return [`node ${c.vehicle}`, `vehicle ${c.vehicle}'s node offset → ${vec(c.offset_m)} m`];
+    case 'append_motion': {
+      const yaw = c.yaw_deg == null ? 'course kept' : `ψ = ${fmt(c.yaw_deg)}°`;
+      return ['motion', `motion: u = ${fmt(c.speed_mps)} m/s, θ = ${fmt(c.pitch_deg ?? 0)}°, ${yaw}, ψ̇ = ${fmt(c.yaw_rate_dps ?? 0, 2)}°/s`];
+    }
+    case 'add_obstacle': {
+      const k = obstacle != null ? ` ${obstacle}` : '';
+      return [`+obstacle${k}`, `add obstacle${k}: ${obstacleText(c.obstacle)}`];
+    }
+    case 'remove_obstacle': return [`−obstacle ${c.obstacle}`, `remove obstacle ${c.obstacle}`];
+    default: return [String(c?.type ?? 'command'), JSON.stringify(c)];
+  }
+}
+
+/** A marker event's short label ('' for none: sonar detections are many) and its tooltip. */
+function describeEvent(msg) {
+  const v = msg.vehicle;
+  const at = `t = ${fmt(msg.t_s, 2)} s: `;
+  switch (msg.kind) {
+    case 'operator': {
+      const [label, text] = commandText(msg.command, msg.obstacle);
+      return [label, `${at}operator: ${text}`];
+    }
+    case 'trapped': return [`trapped ${v}`, `${at}vehicle ${v} trapped`];
+    case 'surfaced': return [`surfaced ${v}`, `${at}vehicle ${v} surfaced`];
+    case 'rejoined': return [`rejoined ${v}`, `${at}vehicle ${v} rejoined its node`];
+    case 'collision_start': {
+      const ob = msg.obstacle != null ? ` obstacle ${msg.obstacle}` : ' an obstacle';
+      return [`contact ${v}`, `${at}vehicle ${v} touches${ob}`];
+    }
+    case 'obstacle_detected': return ['', `${at}vehicle ${v} detects obstacle ${msg.obstacle}`];
+    default: return [msg.kind, `${at}${msg.kind}`];
+  }
+}
+
 export class Run {
   /**
    * @param {object} o  id, name (scenario name), n (vehicles), scenario (the document, may be
@@ -79,6 +134,9 @@ export class Run {
     }
     this.summary = null;
     this.status = null;
+    // Marker events (MARKER_KINDS), in step order: {t, step, kind, vehicle, label, text, ...}.
+    this.events = [];
+    this.obstaclesAdded = 0;
   }
 
   get hasFormation() {
@@ -87,8 +145,34 @@ export class Run {
   }
 
   get hasObstacles() {
+    if (this.obstaclesAdded > 0) return true;
     if (this.scenario) return (this.scenario.obstacles ?? []).length > 0;
     return this.data.clearance.some((s) => s.some((x) => x != null));
+  }
+
+  /** Keeps a stream `event` message if it is one of MARKER_KINDS; true if kept. */
+  pushEvent(msg) {
+    if (!MARKER_KINDS.has(msg.kind)) return false;
+    if (this.events.length >= MAX_EVENTS && msg.kind !== 'operator') return false;
+    const [label, text] = describeEvent(msg);
+    this.events.push({
+      t: msg.t_s, step: msg.step, kind: msg.kind, vehicle: msg.vehicle, label, text,
+      seq: msg.seq, command: msg.command, obstacle: msg.obstacle,
+    });
+    if (msg.kind === 'operator' && msg.command?.type === 'add_obstacle') this.obstaclesAdded++;
+    return true;
+  }
+
+  /** The obstacles in the world after the operator's commands so far: [[index, entry], ...]
+   *  (the document's, numbered from 0, then each added one at the index it was given). */
+  obstacleList() {
+    const m = new Map((this.scenario?.obstacles ?? []).map((ob, k) => [k, ob]));
+    for (const e of this.events) {
+      if (e.kind !== 'operator') continue;
+      if (e.command?.type === 'add_obstacle' && e.obstacle != null) m.set(e.obstacle, e.command.obstacle);
+      else if (e.command?.type === 'remove_obstacle') m.delete(e.command.obstacle);
+    }
+    return [...m];
   }
 
   /** Human label: "A: paper-fig1 · 1a2b3c4d (path_tracking)". */
@@ -320,6 +404,8 @@ export async function loadRun(api, id, tag, streamUrl) {
         resolve();
       } else if (msg.type === 'frame') {
         run.push(msg);
+      } else if (msg.type === 'event') {
+        run.pushEvent(msg); // markers on the compared charts
       }
     };
     ws.onerror = () => { if (!ended) reject(new Error(`stream of ${id.slice(0, 8)} failed`)); };

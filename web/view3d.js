@@ -34,9 +34,11 @@ function sonarGeometry({ range_m: R = 50, azimuth_deg: A = 60, elevation_deg: E 
   return new THREE.BufferGeometry().setFromPoints(pts);
 }
 
-function obstacleMeshes(obstacles, { wire }) {
+/** Meshes of obstacle entries [[index, entry], ...] (index: in the run's list, as sonar
+ *  memories and operator commands number them). */
+function obstacleMeshes(list, { wire }) {
   const out = [];
-  (obstacles ?? []).forEach((ob, k) => {
+  for (const [k, ob] of list) {
     let geom, pos;
     if (ob.sphere) {
       geom = new THREE.SphereGeometry(ob.sphere.radius_m, 24, 16);
@@ -51,7 +53,7 @@ function obstacleMeshes(obstacles, { wire }) {
       const [a, b] = [ob.box.min_m, ob.box.max_m];
       geom = new THREE.BoxGeometry(b[0] - a[0], b[2] - a[2], b[1] - a[1]);
       pos = ned([(a[0] + b[0]) / 2, (a[1] + b[1]) / 2, (a[2] + b[2]) / 2]);
-    } else return;
+    } else continue;
     const mat = wire
       ? new THREE.MeshBasicMaterial({ color: OBSTACLE, wireframe: true, transparent: true, opacity: 0.6 })
       : new THREE.MeshStandardMaterial({ color: OBSTACLE, transparent: true, opacity: 0.6 });
@@ -59,9 +61,11 @@ function obstacleMeshes(obstacles, { wire }) {
     m.position.copy(pos);
     m.userData.index = k;
     out.push(m);
-  });
+  }
   return out;
 }
+
+const numbered = (obstacles) => (obstacles ?? []).map((ob, k) => [k, ob]);
 
 export function createView(host, { follow }) {
   const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
@@ -197,8 +201,30 @@ export function createView(host, { follow }) {
     structure.frustumCulled = false;
     structure.visible = false;
     dynamic.add(structure);
-    obstacles = obstacleMeshes(scenario?.obstacles, { wire: false });
+    obstacles = obstacleMeshes(numbered(scenario?.obstacles), { wire: false });
     obstacles.forEach((m) => dynamic.add(m));
+  }
+
+  /** An obstacle the operator added (live run), at index `k` of the run's list. */
+  function addObstacle(k, ob) {
+    removeObstacle(k);
+    const [m] = obstacleMeshes([[k, ob]], { wire: false });
+    if (!m) return;
+    obstacles.push(m);
+    dynamic.add(m);
+    invalidate(true);
+  }
+
+  /** Takes obstacle `k` out of the view (the operator removed it); false if not drawn. */
+  function removeObstacle(k) {
+    const j = obstacles.findIndex((m) => m.userData.index === k);
+    if (j < 0) return false;
+    const [m] = obstacles.splice(j, 1);
+    dynamic.remove(m);
+    m.geometry.dispose();
+    m.material.dispose();
+    invalidate(true);
+    return true;
   }
 
   function markSeen(frame, meshes) {
@@ -299,10 +325,12 @@ export function createView(host, { follow }) {
           vehicles.push({ body, fov });
         }
       }
-      const key = JSON.stringify(run.scenario?.obstacles ?? []);
+      // The obstacles at the run's end: its document's, with the operator's additions and removals.
+      const list = run.obstacleList?.() ?? numbered(run.scenario?.obstacles);
+      const key = JSON.stringify(list);
       if (!seenDocs.has(key)) {
         seenDocs.add(key);
-        const meshes = obstacleMeshes(run.scenario?.obstacles, { wire: dashed });
+        const meshes = obstacleMeshes(list, { wire: dashed });
         meshes.forEach((m) => dynamic.add(m));
         if (run.lastFrame) markSeen(run.lastFrame, meshes); // in a sonar memory at the end
       }
@@ -405,5 +433,5 @@ export function createView(host, { follow }) {
       sonar: vehicles[0]?.fov.userData.sonar ?? null, sonarOn,
     };
   }
-  return { reset, addFrame, showRuns, render, info, fit: () => (followed ? fit() : fitAll()), fitAll, setSonar, canvas: renderer.domElement, fitAt: fit };
+  return { reset, addFrame, addObstacle, removeObstacle, showRuns, render, info, fit: () => (followed ? fit() : fitAll()), fitAll, setSonar, canvas: renderer.domElement, fitAt: fit };
 }

@@ -13,7 +13,8 @@ use crate::sim::control::{Lateral, Setpoint, VehicleCommand, Vertical};
 use crate::sim::model::Actuators;
 use crate::sim::sweep::{VariantOutcome, VariantStatus};
 use crate::sim::world::{
-    Actuator, CommandRecord, Event, EventKind, FinalState, FormationSummary, LinkSummary, RateFit,
+    Actuator, CommandRecord, Event, EventKind, FinalState, FormationSummary, LinkSummary, OperatorRecord,
+    RateFit,
     Summary, VehicleSummary,
 };
 use serde::{Deserialize, Serialize};
@@ -104,7 +105,8 @@ struct FormationRecord {
     final_psi_le_rad: f64,
     final_e_q_radps: f64,
     final_e_r_radps: f64,
-    min_clearance_m: Vec<f64>,
+    /// `null` for an obstacle never in the water (an operator's, added after the end).
+    min_clearance_m: Vec<Option<f64>>,
     collided: bool,
     u_d_clamped_s: f64,
     trapped: bool,
@@ -114,6 +116,8 @@ struct FormationRecord {
     surfaced_s: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     rejoined_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    recalled_s: Option<f64>,
     v2_rate: Option<RateFitRecord>,
 }
 
@@ -211,13 +215,14 @@ impl From<&FormationSummary> for FormationRecord {
             final_psi_le_rad: f.final_psi_le_rad,
             final_e_q_radps: f.final_e_q_radps,
             final_e_r_radps: f.final_e_r_radps,
-            min_clearance_m: f.min_clearance_m.clone(),
+            min_clearance_m: f.min_clearance_m.iter().map(|c| c.is_finite().then_some(*c)).collect(),
             collided: f.collided,
             u_d_clamped_s: f.u_d_clamped_s,
             trapped: f.trapped,
             trapped_s: f.trapped_s,
             surfaced_s: f.surfaced_s,
             rejoined_s: f.rejoined_s,
+            recalled_s: f.recalled_s,
             v2_rate: f.v2_rate.as_ref().map(RateFitRecord::from),
         }
     }
@@ -234,13 +239,18 @@ impl From<FormationRecord> for FormationSummary {
             final_psi_le_rad: r.final_psi_le_rad,
             final_e_q_radps: r.final_e_q_radps,
             final_e_r_radps: r.final_e_r_radps,
-            min_clearance_m: r.min_clearance_m,
+            min_clearance_m: r
+                .min_clearance_m
+                .iter()
+                .map(|c| c.unwrap_or(f64::INFINITY))
+                .collect(),
             collided: r.collided,
             u_d_clamped_s: r.u_d_clamped_s,
             trapped: r.trapped,
             trapped_s: r.trapped_s,
             surfaced_s: r.surfaced_s,
             rejoined_s: r.rejoined_s,
+            recalled_s: r.recalled_s,
             v2_rate: r.v2_rate.map(Into::into),
         }
     }
@@ -318,6 +328,13 @@ enum EventKindRecord {
     CommandHeld,
     PacketLost,
     ControllerLog { log: String },
+    /// An operator's command, in the contract's JSON form (`docs/contracts.md`).
+    Operator {
+        seq: u64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        obstacle: Option<usize>,
+        command: serde_json::Value,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -351,13 +368,20 @@ impl From<&Event> for EventRecord {
             K::CommandHeld => EventKindRecord::CommandHeld,
             K::PacketLost => EventKindRecord::PacketLost,
             K::ControllerLog { log } => EventKindRecord::ControllerLog { log: log.clone() },
+            K::Operator { seq, obstacle, command } => EventKindRecord::Operator {
+                seq: *seq,
+                obstacle: *obstacle,
+                command: serde_json::to_value(command).unwrap_or_default(),
+            },
         };
         Self { step: e.step, t_s: e.t_s, vehicle: e.vehicle, kind }
     }
 }
 
-impl From<EventRecord> for Event {
-    fn from(r: EventRecord) -> Self {
+impl TryFrom<EventRecord> for Event {
+    type Error = StoreError;
+
+    fn try_from(r: EventRecord) -> Result<Self, StoreError> {
         use EventKindRecord as R;
         let kind = match r.kind {
             R::SaturationStart { actuator } => {
@@ -375,8 +399,14 @@ impl From<EventRecord> for Event {
             R::CommandHeld => EventKind::CommandHeld,
             R::PacketLost => EventKind::PacketLost,
             R::ControllerLog { log } => EventKind::ControllerLog { log },
+            R::Operator { seq, obstacle, command } => EventKind::Operator {
+                seq,
+                obstacle,
+                command: serde_json::from_value(command)
+                    .map_err(|e| StoreError::Corrupt(format!("stored operator event: {e}")))?,
+            },
         };
-        Self { step: r.step, t_s: r.t_s, vehicle: r.vehicle, kind }
+        Ok(Self { step: r.step, t_s: r.t_s, vehicle: r.vehicle, kind })
     }
 }
 
@@ -414,7 +444,40 @@ pub fn events_from_json(text: &str) -> Result<Vec<Event>, StoreError> {
     } else {
         parse::<EventsRecord>(text, "events")?.events
     };
-    Ok(records.into_iter().map(Into::into).collect())
+    records.into_iter().map(Event::try_from).collect()
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct OperatorCommandRecord {
+    seq: u64,
+    step: u64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    obstacle: Option<usize>,
+    /// The contract's JSON form of the command.
+    command: serde_json::Value,
+}
+
+/// One operator command as the store keeps it (a row per command, written when it is taken).
+pub fn operator_record_json(r: &OperatorRecord) -> String {
+    write(&OperatorCommandRecord {
+        seq: r.seq,
+        step: r.step,
+        obstacle: r.obstacle,
+        command: serde_json::to_value(&r.command).unwrap_or_default(),
+    })
+}
+
+/// A stored operator command.
+pub fn operator_record_from_json(text: &str) -> Result<OperatorRecord, StoreError> {
+    let r: OperatorCommandRecord = serde_json::from_str(text)
+        .map_err(|e| StoreError::Corrupt(format!("stored operator command: {e}")))?;
+    Ok(OperatorRecord {
+        seq: r.seq,
+        step: r.step,
+        obstacle: r.obstacle,
+        command: serde_json::from_value(r.command)
+            .map_err(|e| StoreError::Corrupt(format!("stored operator command: {e}")))?,
+    })
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -103,7 +103,9 @@ pub struct FormationSummary {
     /// e_r at the end [rad/s].
     pub final_e_r_radps: f64,
     /// Smallest clearance to each obstacle, in scenario order [m] (negative: it went inside).
-    pub min_clearance_m: Vec<f64>,
+    /// `null` for an obstacle that was never in the water (an operator's, added for a step
+    /// the run did not reach).
+    pub min_clearance_m: Vec<Option<f64>>,
     /// Whether the vehicle ever touched an obstacle.
     pub collided: bool,
     /// Time the u^D clamp was active [s].
@@ -119,6 +121,9 @@ pub struct FormationSummary {
     /// When, re-planned (`trapped.policy: replan`), it rejoined its node [s].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rejoined_s: Option<f64>,
+    /// When the operator recalled it (`recall` command) [s].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recalled_s: Option<f64>,
     /// Exponential-rate fit of this vehicle's V₂ (compare with `lambda_per_s`).
     pub v2_rate: Option<RateFit>,
 }
@@ -191,13 +196,14 @@ impl From<&world::FormationSummary> for FormationSummary {
             final_psi_le_rad: f.final_psi_le_rad,
             final_e_q_radps: f.final_e_q_radps,
             final_e_r_radps: f.final_e_r_radps,
-            min_clearance_m: f.min_clearance_m.clone(),
+            min_clearance_m: f.min_clearance_m.iter().map(|c| c.is_finite().then_some(*c)).collect(),
             collided: f.collided,
             u_d_clamped_s: f.u_d_clamped_s,
             trapped: f.trapped,
             trapped_s: f.trapped_s,
             surfaced_s: f.surfaced_s,
             rejoined_s: f.rejoined_s,
+            recalled_s: f.recalled_s,
             v2_rate: f.v2_rate.as_ref().map(RateFit::from),
         }
     }
@@ -269,6 +275,17 @@ pub enum EventKind {
         /// The object as the controller sent it.
         log: serde_json::Value,
     },
+    /// An operator's command took effect at this step (filed under the vehicle it is about,
+    /// 0 for the formation as a whole).
+    Operator {
+        /// Its order of arrival, from 0.
+        seq: u64,
+        /// For `add_obstacle`: the new obstacle's index.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        obstacle: Option<usize>,
+        /// The command, as sent (without `at_s`).
+        command: serde_json::Value,
+    },
 }
 
 /// One of a vehicle's three actuators.
@@ -310,6 +327,11 @@ impl From<&world::EventKind> for EventKind {
             K::ControllerLog { log } => {
                 Self::ControllerLog { log: serde_json::from_str(log).unwrap_or_default() }
             }
+            K::Operator { seq, obstacle, command } => Self::Operator {
+                seq: *seq,
+                obstacle: *obstacle,
+                command: serde_json::to_value(command).unwrap_or_default(),
+            },
         }
     }
 }

@@ -380,7 +380,9 @@ try {
       const lane = Math.max(2 * pr, Math.min(4 * pr, height / (4 * a.n)));
       const strip = Array.from(g.getImageData(x, Math.round(top + (best.i + 0.5) * lane), 1, 1).data.slice(0, 3));
       // A column through the band against one where neither run is saturated.
-      const free = (t) => [a, b].every((r) => r.intervals('stern').every((l) => l.every(([t0, t1]) => t < t0 || t > t1)));
+      // (and away from the event markers, full-height lines too)
+      const free = (t) => [a, b].every((r) => r.intervals('stern').every((l) => l.every(([t0, t1]) => t < t0 || t > t1)) &&
+        r.events.every((e) => Math.abs(e.t - t) > 1));
       let tFree = 149;
       while (tFree > 0 && !free(tFree)) tFree -= 1;
       const shaded = (xc) => {
@@ -601,6 +603,165 @@ try {
     const wantWords = ['waiting for controller', 'controller thinking (step 30)', 'controller attached', 'replaying command log', null, null];
     assert(JSON.stringify(words) === JSON.stringify(wantWords), `status words ${JSON.stringify(words)}`);
     return `${heldSteps.length} held steps × 4 vehicles → ${heldSteps.length} held lines + 1 log line; newest "${r.first}"`;
+  });
+
+  // ------------------------------------------------------------ the operator panel
+
+  const op = {}; // the operator session: its id, the commands GET /operator-commands lists
+  await check('the operator panel: Recall and Add obstacle on a paced formation session are accepted and listed by GET /operator-commands', async () => {
+    await page.selectOption('#preset', 'paper-no-obstacles');
+    await page.waitForFunction(() => document.getElementById('scenario').value.includes('"paper-no-obstacles"'));
+    const doc = JSON.parse(await page.inputValue('#scenario'));
+    Object.assign(doc, { name: 'operator-check', duration_s: 90 });
+    await page.fill('#scenario', JSON.stringify(doc, null, 2));
+    await page.fill('#pace', '6'); // 90 s at 6× real time: 15 s to press the buttons in
+    await page.fill('#every', '1');
+    const before = await page.evaluate(() => window.__shoal.state.id);
+    await page.click('#start');
+    await page.waitForFunction((b) => {
+      const st = window.__shoal.state;
+      return st.id && st.id !== b && st.frames > 20 && !document.getElementById('op-fields').disabled;
+    }, before, { timeout: 20000 });
+    op.id = await page.evaluate(() => window.__shoal.state.id);
+    assert(await page.isVisible('#op-panel'), 'the operator panel is hidden');
+    const recall = await page.$$eval('#op-recall button', (bs) => bs.map((b) => ({ text: b.textContent, col: getComputedStyle(b).borderLeftColor })));
+    assert(recall.map((b) => b.text).join() === 'Recall 0,Recall 1,Recall 2,Recall 3', `recall buttons ${recall.map((b) => b.text)}`);
+    assert(recall[1].col === 'rgb(213, 94, 0)', `Recall 1 in ${recall[1].col}, not vehicle 1's colour`);
+    const reason = (await page.textContent('#op-reason')).trim();
+    assert(reason === '', `reason shown while enabled: ${reason}`);
+    const reply = async (what) => {
+      await page.waitForFunction((w) => {
+        const r = document.getElementById('op-reply');
+        return r.dataset.state === 'error' || (r.dataset.state === 'accepted' && r.textContent.includes(w));
+      }, what, { timeout: 10000 });
+      const r = await page.evaluate(() => ({ state: document.getElementById('op-reply').dataset.state, text: document.getElementById('op-reply').textContent }));
+      assert(r.state === 'accepted', `${what}: ${r.text}`);
+      assert(/accepted \(#\d+\), applied at step \d+, t = [\d.]+ s/.test(r.text), `reply: ${r.text}`);
+      return r.text;
+    };
+    await page.click('#op-recall button[data-vehicle="1"]');
+    const r1 = await reply('recall vehicle 1');
+    // The obstacle's centre is prefilled ahead of the formation (north: ψ_ld = 0 at first).
+    const f = await page.evaluate(() => {
+      const v = (id) => Number(document.getElementById(id).value);
+      const ls = window.__shoal.state.lastFrame.vehicles.map((x) => x.leader_m);
+      return { x: v('op-ox'), y: v('op-oy'), z: v('op-oz'), r: v('op-or'), cx: ls.reduce((s, p) => s + p[0], 0) / ls.length };
+    });
+    assert(f.r === 5 && f.x > f.cx + 30 && f.x < f.cx + 50, `obstacle prefilled at (${f.x}, ${f.y}, ${f.z}) r ${f.r}; leaders' centroid x ${f.cx}`);
+    await page.click('#op-add');
+    const r2 = await reply('add obstacle');
+    const cmds = await (await page.request.get(`${BASE}/api/v1/sessions/${op.id}/operator-commands`)).json();
+    assert(Array.isArray(cmds) && cmds.length === 2, `GET /operator-commands: ${JSON.stringify(cmds)}`);
+    assert(cmds[0].command.type === 'recall' && cmds[0].command.vehicle === 1, `first command ${JSON.stringify(cmds[0])}`);
+    // What the page sent (the prefilled centre follows the formation until edited).
+    const sent = await page.evaluate(() => window.__shoal.operator.replies.map((x) => x.command));
+    const sphere = cmds[1].command.obstacle?.sphere;
+    assert(cmds[1].command.type === 'add_obstacle' && sphere?.radius_m === 5 &&
+      JSON.stringify(sphere.center_m) === JSON.stringify(sent[1].obstacle.sphere.center_m),
+    `second command ${JSON.stringify(cmds[1])} (sent ${JSON.stringify(sent[1])})`);
+    assert(cmds.every((c, i) => c.seq === i && Number.isInteger(c.step) && Number.isFinite(c.t_s)), `seq/step/t_s ${JSON.stringify(cmds)}`);
+    // Applied: the stream's operator event draws the sphere, and the clearance chart appears.
+    await page.waitForFunction(() => window.__shoal.view.info().obstacles === 1, null, { timeout: 10000 });
+    await page.waitForSelector('#c-clear-fig:not([hidden])', { state: 'attached', timeout: 5000 });
+    return `session ${op.id.slice(0, 8)}: "${r1}"; "${r2}"`;
+  });
+
+  await check('the operator panel shows a refused command\'s path (at_s in the past); Remove takes the added obstacle out of the 3D view', async () => {
+    expected422 += 1; // the deliberate 422, logged by Chromium as a failed resource
+    await page.fill('#op-at', '0');
+    await page.click('#op-recall button[data-vehicle="2"]');
+    await page.waitForFunction(() => document.getElementById('op-reply').dataset.state === 'error', null, { timeout: 10000 });
+    const paths = await page.$$eval('#op-reply .error-path', (xs) => xs.map((x) => x.textContent));
+    assert(paths.includes('at_s'), `paths shown: ${JSON.stringify(paths)} (${await page.textContent('#op-reply')})`);
+    assert(await page.getAttribute('#op-at', 'aria-invalid') === 'true', 'the at field is not marked invalid');
+    const refused = (await page.textContent('#op-reply')).replace(/\s+/g, ' ');
+    await page.fill('#op-at', '');
+    const k = await page.evaluate(() => window.__shoal.events().find((e) => e.command?.type === 'add_obstacle').obstacle);
+    assert(await page.inputValue('#op-rm') === String(k), `remove list at ${await page.inputValue('#op-rm')}, the added obstacle is ${k}`);
+    await page.click('#op-remove');
+    await page.waitForFunction(() => window.__shoal.view.info().obstacles === 0, null, { timeout: 10000 });
+    assert(await page.getAttribute('#op-at', 'aria-invalid') === null, 'the at field is still marked invalid');
+    const cmds = await (await page.request.get(`${BASE}/api/v1/sessions/${op.id}/operator-commands`)).json();
+    assert(cmds.map((c) => c.command.type).join() === 'recall,add_obstacle,remove_obstacle', `commands ${cmds.map((c) => c.command.type)}`);
+    assert(cmds[2].command.obstacle === k, `removed ${cmds[2].command.obstacle}, added ${k}`);
+    op.cmds = cmds;
+    await page.waitForTimeout(800); // the charts' next redraws
+    await page.evaluate(() => { document.querySelector('aside').scrollTop = 0; document.querySelector('main').scrollTop = 0; });
+    await page.screenshot({ path: join(SHOTS, 'operator.png') });
+    return `refused: "${refused.slice(0, 100)}"; obstacle ${k} removed`;
+  });
+
+  await check('operator events mark the charts\' time axes at their times; the panel is greyed once the session has ended', async () => {
+    await page.waitForFunction((i) => window.__shoal.state.id === i && window.__shoal.state.ended, op.id, { timeout: 60000, polling: 250 });
+    await page.waitForTimeout(400);
+    const r = await page.evaluate(() => ({
+      events: window.__shoal.events().map((e) => ({ kind: e.kind, t: e.t, step: e.step, seq: e.seq, label: e.label })),
+      range: { ...document.getElementById('c-range').dataset },
+      thrust: { ...document.getElementById('c-thrust').dataset },
+      applied: document.getElementById('op-applied').dataset.count,
+      disabled: document.getElementById('op-fields').disabled,
+      reason: document.getElementById('op-reason').textContent,
+      status: window.__shoal.state.status,
+      legend: document.getElementById('chart-legend').textContent,
+    }));
+    assert(r.status === 'completed', `session ${r.status}`);
+    const ops = r.events.filter((e) => e.kind === 'operator');
+    assert(ops.length === 3, `${ops.length} operator events: ${JSON.stringify(ops)}`);
+    ops.forEach((e, i) => {
+      const c = op.cmds[i];
+      assert(e.seq === c.seq && e.step === c.step && Math.abs(e.t - c.t_s) < 1e-9, `event ${JSON.stringify(e)} vs command ${JSON.stringify(c)}`);
+    });
+    assert(ops[0].label === 'recall 1', `label ${ops[0].label}`);
+    assert(r.range.operatorMarkers === '3' && r.thrust.operatorMarkers === '3', `operator markers drawn: r_e−c ${r.range.operatorMarkers}, thrust ${r.thrust.operatorMarkers}`);
+    assert(Number(r.range.markers) === r.events.length, `${r.range.markers} markers on r_e−c, ${r.events.length} events`);
+    assert(r.applied === '3', `applied count ${r.applied}`);
+    assert(r.disabled && r.reason.includes('completed'), `panel after the end: disabled ${r.disabled}, "${r.reason}"`);
+    assert(r.legend.includes('operator command'), `chart legend: ${r.legend}`);
+    // The tooltip: the cursor over the recall's marker names it.
+    const title = await page.evaluate((t) => {
+      const d = window.__shoal.chartDefs().find((x) => x.id === 'c-range');
+      d.u.setCursor({ left: d.u.valToPos(t, 'x'), top: 20 });
+      return d.u.over.title;
+    }, ops[0].t);
+    assert(title.includes('operator: recall vehicle 1'), `tooltip "${title}"`);
+    await page.evaluate(() => { document.querySelector('aside').scrollTop = 0; document.querySelector('main').scrollTop = 0; });
+    await page.screenshot({ path: join(SHOTS, 'operator-ended.png') });
+    const others = [...new Set(r.events.filter((e) => e.kind !== 'operator').map((e) => e.kind))];
+    return `${r.events.length} markers (${ops.length} operator${others.length ? '; also ' + others.join(', ') : ''}); tooltip "${title}"`;
+  });
+
+  await check('a replayed operator session shows its operator markers again; a session not under formation control greys the panel', async () => {
+    await page.click('#refresh');
+    const btn = page.locator(`#sessions li button[aria-label="Replay operator-check session ${op.id.slice(0, 8)}"]`);
+    await btn.waitFor({ timeout: 10000 });
+    await page.evaluate(() => { window.__shoal.state.frames = 0; });
+    await btn.click();
+    await page.waitForFunction((i) => window.__shoal.state.id === i && window.__shoal.state.ended && window.__shoal.state.frames > 100, op.id, { timeout: 20000 });
+    await page.waitForTimeout(400);
+    const replay = await page.evaluate(() => ({
+      ops: window.__shoal.events().filter((e) => e.kind === 'operator').length,
+      markers: document.getElementById('c-range').dataset.operatorMarkers,
+      obstacles: window.__shoal.view.info().obstacles,
+      disabled: document.getElementById('op-fields').disabled,
+    }));
+    assert(replay.ops === 3 && replay.markers === '3', `replay: ${JSON.stringify(replay)}`);
+    assert(replay.obstacles === 0 && replay.disabled, `replay: ${JSON.stringify(replay)}`);
+    // An open-loop session, paced so that it still runs while watched.
+    const id = await postPreset('remus-turn', (d) => { d.name = 'open-loop-check'; d.duration_s = 60; d.realtime_factor = 2; });
+    await page.click('#refresh');
+    const watch = page.locator(`#sessions li button[aria-label="Watch open-loop-check session ${id.slice(0, 8)}"]`);
+    await watch.waitFor({ timeout: 10000 });
+    await watch.click();
+    await page.waitForFunction((i) => window.__shoal.state.id === i && window.__shoal.state.hello && window.__shoal.state.frames > 2, id, { timeout: 20000 });
+    const r = await page.evaluate(() => ({
+      shown: !document.getElementById('op-panel').hidden,
+      disabled: document.getElementById('op-fields').disabled,
+      reason: document.getElementById('op-reason').textContent,
+    }));
+    assert(r.shown && r.disabled && /formation control/.test(r.reason) && r.reason.includes('open_loop'), `open loop: ${JSON.stringify(r)}`);
+    await page.click('#cancel');
+    await waitEnded(id, 15000);
+    return `replay: ${replay.ops} operator markers; open loop: "${r.reason}"`;
   });
 
   // ------------------------------------------------------------ the sweep view

@@ -10,7 +10,9 @@ mod validate;
 
 pub use parse::parse_scenario;
 pub use presets::{PRESET_NAMES, preset, preset_names};
-pub use validate::{Limits, scenario_from_json};
+pub use validate::{
+    Limits, MAX_MOTION_SEGMENTS, MAX_OBSTACLES, obstacle_errors, scenario_from_json,
+};
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

@@ -654,33 +654,44 @@ fn check_obstacles(c: &mut Checker, obstacles: &[Obstacle]) {
         return;
     }
     for (k, o) in obstacles.iter().enumerate() {
-        match o {
-            Obstacle::Sphere(s) => {
-                let p = format!("obstacles[{k}].sphere");
-                c.finite3(&format!("{p}.center_m"), &s.center_m);
-                c.positive(&format!("{p}.radius_m"), s.radius_m);
+        check_obstacle(c, &format!("obstacles[{k}]"), o);
+    }
+}
+
+/// The range errors of one obstacle at `path` (an operator's `add_obstacle`, say).
+pub fn obstacle_errors(path: &str, o: &Obstacle) -> Vec<FieldError> {
+    let mut c = Checker { errors: Vec::new() };
+    check_obstacle(&mut c, path, o);
+    c.errors
+}
+
+fn check_obstacle(c: &mut Checker, path: &str, o: &Obstacle) {
+    match o {
+        Obstacle::Sphere(s) => {
+            let p = format!("{path}.sphere");
+            c.finite3(&format!("{p}.center_m"), &s.center_m);
+            c.positive(&format!("{p}.radius_m"), s.radius_m);
+        }
+        Obstacle::Cylinder(cy) => {
+            let p = format!("{path}.cylinder");
+            if !cy.center_m.iter().all(|x| x.is_finite()) {
+                c.err(format!("{p}.center_m"), "expected 2 finite numbers");
             }
-            Obstacle::Cylinder(cy) => {
-                let p = format!("obstacles[{k}].cylinder");
-                if !cy.center_m.iter().all(|x| x.is_finite()) {
-                    c.err(format!("{p}.center_m"), "expected 2 finite numbers");
-                }
-                c.positive(&format!("{p}.radius_m"), cy.radius_m);
-                // Written so that NaN also fails.
-                if let (Some(top), Some(bottom)) = (cy.z_min_m, cy.z_max_m)
-                    && top.partial_cmp(&bottom) != Some(std::cmp::Ordering::Less)
-                {
-                    c.err(format!("{p}.z_max_m"), "must be greater than z_min_m");
-                }
+            c.positive(&format!("{p}.radius_m"), cy.radius_m);
+            // Written so that NaN also fails.
+            if let (Some(top), Some(bottom)) = (cy.z_min_m, cy.z_max_m)
+                && top.partial_cmp(&bottom) != Some(std::cmp::Ordering::Less)
+            {
+                c.err(format!("{p}.z_max_m"), "must be greater than z_min_m");
             }
-            Obstacle::Box(b) => {
-                let p = format!("obstacles[{k}].box");
-                if c.finite3(&format!("{p}.min_m"), &b.min_m)
-                    && c.finite3(&format!("{p}.max_m"), &b.max_m)
-                    && !(0..3).all(|j| b.min_m[j] < b.max_m[j])
-                {
-                    c.err(format!("{p}.max_m"), "every coordinate must exceed min_m's");
-                }
+        }
+        Obstacle::Box(b) => {
+            let p = format!("{path}.box");
+            if c.finite3(&format!("{p}.min_m"), &b.min_m)
+                && c.finite3(&format!("{p}.max_m"), &b.max_m)
+                && !(0..3).all(|j| b.min_m[j] < b.max_m[j])
+            {
+                c.err(format!("{p}.max_m"), "every coordinate must exceed min_m's");
             }
         }
     }

@@ -49,6 +49,16 @@ pub enum EventKind {
     CommandHeld,
     /// A sample of the acoustic link due for this vehicle was lost; it keeps the last one.
     PacketLost,
+    /// An operator's command applied at this step (`world::operator`), filed under the vehicle
+    /// it is about (0 for the formation as a whole).
+    Operator {
+        /// Its order of arrival.
+        seq: u64,
+        /// For `add_obstacle`: the obstacle's index.
+        obstacle: Option<usize>,
+        /// The command.
+        command: super::OperatorCommand,
+    },
     /// The external controller's own `log` object with its command (compact JSON), filed
     /// under vehicle 0.
     ControllerLog {

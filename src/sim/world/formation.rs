@@ -46,6 +46,8 @@ struct VehicleControl {
     replan: Option<Box<Replan>>,
     /// When it rejoined its node after a re-plan [s].
     rejoined_at_s: Option<f64>,
+    /// When the operator recalled it [s].
+    recalled_at_s: Option<f64>,
 }
 
 /// The formation controller of a world.
@@ -70,6 +72,9 @@ pub(super) struct FormationRun {
     truth: LawEval,
     /// The vessel following the centroid: the step it was last placed at, and where.
     vessel_at: (Option<u64>, Vector3<f64>),
+    /// Bit k set: obstacle k is in the water (the scenario's from the start; an operator's
+    /// from its step until removed). An absent one is skipped: clearance +∞, never sensed.
+    present: u64,
 }
 
 /// What one vehicle's control update gives the world.
@@ -104,6 +109,7 @@ impl FormationRun {
             surfaced_at_s: None,
             replan: None,
             rejoined_at_s: None,
+            recalled_at_s: None,
         };
         let n_obstacles = obstacles.len();
         Self {
@@ -119,6 +125,59 @@ impl FormationRun {
             nav_points: Vec::with_capacity(n_obstacles),
             truth: LawEval::default(),
             vessel_at: (None, Vector3::zeros()),
+            present: if n_obstacles >= 64 { u64::MAX } else { (1u64 << n_obstacles) - 1 },
+        }
+    }
+
+    /// The operator's recall of vehicle `i`, at `p_m` heading `psi_rad`: the vessel brings it
+    /// to the surface as `trapped.policy: surface` does (a vehicle recalled already, or
+    /// recalled by that policy, goes on as it was). A re-plan in progress is dropped.
+    pub(super) fn recall(&mut self, i: usize, p_m: &Vector3<f64>, psi_rad: f64, t_s: f64) {
+        let known: Vec<Vector3<f64>> = (0..self.obstacles.len())
+            .filter(|&k| self.vehicles[i].detected_mask & self.present & (1u64 << k) != 0)
+            .map(|k| self.obstacles[k].closest(p_m).point)
+            .collect();
+        let vc = &mut self.vehicles[i];
+        if vc.recall.is_some() {
+            return;
+        }
+        vc.replan = None;
+        vc.recall = Some(Box::new(Recall::new(p_m, psi_rad, &known, self.dt_s)));
+        vc.recalled_at_s = Some(t_s);
+    }
+
+    /// When the operator recalled vehicle `i` [s].
+    pub(super) fn recalled_s(&self, i: usize) -> Option<f64> {
+        self.vehicles[i].recalled_at_s
+    }
+
+    /// The structure, for the operator's `set_node` and `append_motion`.
+    pub(super) fn structure_mut(&mut self) -> &mut VirtualStructure {
+        &mut self.structure
+    }
+
+    /// Gives an operator's obstacle its index (the next), absent until [`Self::show_obstacle`].
+    pub(super) fn reserve_obstacle(&mut self, obstacle: Obstacle) -> usize {
+        self.obstacles.push(obstacle);
+        self.obstacles.len() - 1
+    }
+
+    /// Takes back the last reserved obstacle (its command could not be kept).
+    pub(super) fn unreserve_obstacle(&mut self) {
+        self.obstacles.pop();
+    }
+
+    /// Obstacle `k` is in the water from now on.
+    pub(super) fn show_obstacle(&mut self, k: usize) {
+        self.present |= 1u64 << k;
+    }
+
+    /// Obstacle `k` is gone: nobody senses it or is repelled by it from now on.
+    pub(super) fn remove_obstacle(&mut self, k: usize) {
+        let bit = 1u64 << k;
+        self.present &= !bit;
+        for vc in &mut self.vehicles {
+            vc.detected_mask &= !bit;
         }
     }
 
@@ -261,11 +320,15 @@ impl FormationRun {
         let mut colliding = false;
         self.points.clear();
         for (k, obstacle) in self.obstacles.iter().enumerate() {
+            let bit = 1u64 << k;
+            if self.present & bit == 0 {
+                self.clearances.push(f64::INFINITY);
+                continue;
+            }
             let closest = obstacle.closest(&p);
             self.clearances.push(closest.clearance_m);
             min_clearance = min_clearance.min(closest.clearance_m);
             colliding |= closest.clearance_m <= 0.0;
-            let bit = 1u64 << k;
             if vc.detected_mask & bit == 0 && self.sonar.sees(&p, &r_nb, &closest) {
                 vc.detected_mask |= bit;
                 push(events, EventKind::ObstacleDetected { obstacle: k });
@@ -298,7 +361,8 @@ impl FormationRun {
             // leader, or recovery). The laws need u > 0 (Assumption 1), so the vehicle is not
             // steered to a stop: thrust and fins go to zero and it coasts (`coast`), or it is
             // recalled to the surface on the autopilot (`surface`, Remark 4).
-            _ if trapped => match self.vehicles[i].recall.as_mut() {
+            // The operator's recall takes the vehicle over as the `surface` policy does.
+            _ if trapped || self.vehicles[i].recall.is_some() => match self.vehicles[i].recall.as_mut() {
                 None => self.vehicles[i]
                     .replan
                     .as_mut()
@@ -362,6 +426,7 @@ impl FormationRun {
         if let Some(rule) = self.spec.trapped
             && !vc.trapped
             && vc.replan.is_none()
+            && vc.recall.is_none()
         {
             if eval.r_e > rule.range_m && eval.potential_sum > 0.0 {
                 let since = *vc.trapped_since_s.get_or_insert(t_s);

@@ -147,6 +147,38 @@ impl FormationMetrics {
         m.last = *f;
     }
 
+    /// One more obstacle (an operator's): its clearances start at +∞.
+    pub(super) fn add_obstacle(&mut self) {
+        for m in &mut self.vehicles {
+            m.min_clearance_m.push(f64::INFINITY);
+        }
+    }
+
+    /// Takes back [`Self::add_obstacle`].
+    pub(super) fn remove_last_obstacle(&mut self) {
+        for m in &mut self.vehicles {
+            m.min_clearance_m.pop();
+        }
+    }
+
+    /// The motion plan changes at `t_s` (an operator's `append_motion`): segments that would
+    /// have started from then on are dropped, and a new one starts at `t_s`.
+    pub(super) fn replace_plan_from(&mut self, t_s: f64) {
+        let keep = self.segment_starts_s.partition_point(|&s| s < t_s - 1e-9);
+        self.segment_starts_s.truncate(keep);
+        self.segment_starts_s.push(t_s);
+        self.switch_times_s.retain(|&s| s < t_s - 1e-9);
+        if t_s > 0.0 {
+            self.switch_times_s.push(t_s);
+        }
+        for m in &mut self.vehicles {
+            m.last_unconverged_s.truncate(keep);
+            m.last_unconverged_s.push(None);
+            m.converged_at_end.truncate(keep);
+            m.converged_at_end.push(false);
+        }
+    }
+
     /// Vehicle `i`'s convergence time in each motion segment, from the segment's start [s]:
     /// the first instant after which it stayed converged to the segment's end; `None` where it
     /// was not converged at that end. Element 0 is the convergence time from t = 0.

@@ -7,6 +7,7 @@ mod external;
 mod formation;
 mod metrics;
 mod obstacles;
+mod operator;
 mod prediction;
 mod recovery;
 mod structure;
@@ -16,6 +17,7 @@ pub use events::{Actuator, Event, EventKind};
 pub use external::{CommandRecord, Detection, LeaderObservation, Observation, VehicleObservation};
 pub use metrics::{CONVERGED_ANGLE_RAD, CONVERGED_RANGE_M, RateFit, fit_decay_rate};
 pub use obstacles::{Closest, Cuboid, Cylinder, Obstacle, Sonar, Sphere};
+pub use operator::{MAX_OPERATOR_COMMANDS, OperatorCommand, OperatorRecord, parse_operator};
 pub use structure::{MotionSegment, Structure, VirtualStructure, spherical};
 pub use summary::{FinalState, FormationSummary, LinkSummary, Summary, VehicleSummary};
 
@@ -31,6 +33,7 @@ use crate::sim::scenario::{Limits, Scenario, ScenarioError};
 use external::{Outside, Source};
 use formation::FormationRun;
 use metrics::FormationMetrics;
+use operator::OperatorLog;
 use nalgebra::{Vector3, Vector6};
 
 /// What one vehicle looks like at one instant: the state at t and the command computed from it
@@ -253,6 +256,8 @@ pub struct World {
     /// The ocean current and the vehicles' water-relative velocities; `None` (still water)
     /// keeps the plain step.
     water: Option<Box<Water>>,
+    /// The operator's commands taken so far, and those still to apply (`world::operator`).
+    operator: OperatorLog,
 }
 
 /// A world in a current (`disturbance::current`).
@@ -371,6 +376,7 @@ impl World {
             open_loop_wanted: None,
             open_loop_next_switch_s: f64::NEG_INFINITY,
             water: None,
+            operator: OperatorLog::default(),
         };
         world.refresh_trig();
         if let Some(d) = &scenario.disturbances
@@ -456,8 +462,187 @@ impl World {
         // k·dt, not a running sum, so that times do not drift.
         self.frame.t_s = self.frame.step as f64 * dt;
         self.check_divergence_and_peaks()?;
+        if self.operator.next_step == self.frame.step {
+            self.apply_operator();
+        }
         self.update_commands();
         Ok(&self.frame)
+    }
+
+    /// Takes an operator's command, to apply at the next step or at the first step at or
+    /// after `at_s` [s]; returns its record (its step, and an added obstacle's index).
+    /// Formation control only. Errors name the command's fields.
+    pub fn schedule_operator(
+        &mut self,
+        command: OperatorCommand,
+        at_s: Option<f64>,
+    ) -> Result<OperatorRecord, ScenarioError> {
+        let now = self.frame.step;
+        let step = match at_s {
+            None => now + 1,
+            Some(t) if !t.is_finite() => {
+                return Err(ScenarioError::single("at_s", "expected a finite number"));
+            }
+            Some(t) => {
+                let k = (t / self.dt_s - 1e-9).ceil().max(0.0) as u64;
+                if k <= now {
+                    return Err(ScenarioError::single(
+                        "at_s",
+                        format!(
+                            "{t} s is not after the run's present (t = {:.3} s, step {now}); \
+                             leave at_s out for the next step",
+                            self.frame.t_s
+                        ),
+                    ));
+                }
+                k
+            }
+        };
+        self.schedule_at(command, step)
+    }
+
+    /// Takes back a recorded command (a rerun's replay) at its step; it must come in its
+    /// order (`seq`) and be for a step still ahead.
+    pub fn replay_operator(&mut self, record: &OperatorRecord) -> Result<(), ScenarioError> {
+        if record.seq != self.operator.len() as u64 {
+            return Err(ScenarioError::single(
+                "seq",
+                format!("recorded as command {}, expected {}", record.seq, self.operator.len()),
+            ));
+        }
+        if record.step <= self.frame.step {
+            return Err(ScenarioError::single(
+                "step",
+                format!("step {} is not after the run's step {}", record.step, self.frame.step),
+            ));
+        }
+        let taken = self.schedule_at(record.command.clone(), record.step)?;
+        if taken.obstacle != record.obstacle {
+            self.operator.pop_unapplied();
+            return Err(ScenarioError::single("obstacle", "recorded with another index"));
+        }
+        Ok(())
+    }
+
+    fn schedule_at(
+        &mut self,
+        command: OperatorCommand,
+        step: u64,
+    ) -> Result<OperatorRecord, ScenarioError> {
+        let n = self.n_vehicles();
+        let Controller::Formation(run) = &mut self.controller else {
+            return Err(ScenarioError::single(
+                "type",
+                "operator commands need formation control (control.kind \"formation\")",
+            ));
+        };
+        if self.frame.step >= self.n_steps {
+            return Err(ScenarioError::single("(root)", "the run has reached its end"));
+        }
+        if step > self.n_steps {
+            return Err(ScenarioError::single(
+                "at_s",
+                format!(
+                    "after the run's end ({} s)",
+                    self.n_steps as f64 * self.dt_s
+                ),
+            ));
+        }
+        if self.operator.len() >= MAX_OPERATOR_COMMANDS {
+            return Err(ScenarioError::single(
+                "(root)",
+                format!("a run takes at most {MAX_OPERATOR_COMMANDS} operator commands"),
+            ));
+        }
+        operator::check(&command, n, run.n_obstacles())?;
+        if matches!(command, OperatorCommand::AppendMotion { .. })
+            && run.structure_mut().n_segments() >= crate::sim::scenario::MAX_MOTION_SEGMENTS
+        {
+            return Err(ScenarioError::single(
+                "(root)",
+                format!(
+                    "the plan holds {} motion segments already",
+                    crate::sim::scenario::MAX_MOTION_SEGMENTS
+                ),
+            ));
+        }
+        let obstacle = match &command {
+            OperatorCommand::AddObstacle { obstacle } => {
+                let k = run.reserve_obstacle(obstacle.clone());
+                if let Some(m) = self.metrics.as_mut() {
+                    m.add_obstacle();
+                }
+                Some(k)
+            }
+            _ => None,
+        };
+        let record = OperatorRecord { seq: self.operator.len() as u64, step, obstacle, command };
+        self.operator.push(record.clone());
+        Ok(record)
+    }
+
+    /// Takes back the latest operator command if it has not applied yet (its record could
+    /// not be kept); returns whether it did.
+    pub fn unschedule_last_operator(&mut self) -> bool {
+        let Some(record) = self.operator.pop_unapplied() else { return false };
+        if record.obstacle.is_some()
+            && let Controller::Formation(run) = &mut self.controller
+        {
+            run.unreserve_obstacle();
+            if let Some(m) = self.metrics.as_mut() {
+                m.remove_last_obstacle();
+            }
+        }
+        true
+    }
+
+    /// Every operator command taken so far, in order of arrival.
+    pub fn operator_log(&self) -> &[OperatorRecord] {
+        self.operator.records()
+    }
+
+    /// Applies the operator's commands due at this step (before this step's commands are
+    /// computed), each raising an `operator` event.
+    #[inline(never)]
+    fn apply_operator(&mut self) {
+        let (step, t_s) = (self.frame.step, self.frame.t_s);
+        while let Some(record) = self.operator.take_due(step) {
+            let Controller::Formation(run) = &mut self.controller else { break };
+            match &record.command {
+                OperatorCommand::Recall { vehicle } => {
+                    let eta = &self.frame.vehicles[*vehicle].state.eta;
+                    let p = Vector3::new(eta[0], eta[1], eta[2]);
+                    run.recall(*vehicle, &p, eta[5], t_s);
+                }
+                OperatorCommand::SetNode { vehicle, offset_m } => {
+                    run.structure_mut().set_offset(*vehicle, Vector3::from(*offset_m));
+                }
+                OperatorCommand::AppendMotion { .. } => {
+                    if let Some(segment) = record.command.segment(t_s) {
+                        run.structure_mut().replace_from(t_s, &segment);
+                        if let Some(m) = self.metrics.as_mut() {
+                            m.replace_plan_from(t_s);
+                        }
+                    }
+                }
+                OperatorCommand::AddObstacle { .. } => {
+                    if let Some(k) = record.obstacle {
+                        run.show_obstacle(k);
+                    }
+                }
+                OperatorCommand::RemoveObstacle { obstacle } => run.remove_obstacle(*obstacle),
+            }
+            self.events.push(Event {
+                step,
+                t_s,
+                vehicle: record.command.vehicle(),
+                kind: EventKind::Operator {
+                    seq: record.seq,
+                    obstacle: record.obstacle,
+                    command: record.command,
+                },
+            });
+        }
     }
 
     /// [`Self::step`]'s integration in still water: every vehicle's (η, ν) by one RK4 step.
@@ -716,6 +901,7 @@ impl World {
             for (i, v) in summary.vehicles.iter_mut().enumerate() {
                 if let Some(f) = v.formation.as_mut() {
                     (f.trapped_s, f.surfaced_s, f.rejoined_s) = run.trap_times(i);
+                    f.recalled_s = run.recalled_s(i);
                 }
             }
         }

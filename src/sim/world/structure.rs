@@ -145,6 +145,37 @@ impl VirtualStructure {
         }
     }
 
+    /// Moves leader `i`'s node: its offset from the reference point becomes `offset_m` [m]
+    /// (the frame of `Structure::leaders_m`). The leader jumps there; the law closes the gap
+    /// as it closes any initial error.
+    pub fn set_offset(&mut self, i: usize, offset_m: Vector3<f64>) {
+        self.offsets[i] = offset_m;
+    }
+
+    /// The plan from `t_s` on becomes `m` (its `from_s` is `t_s`): segments that start at or
+    /// after `t_s` are dropped, and the reference point flies on from where the plan has it at
+    /// `t_s`, so every leader's path stays continuous.
+    pub fn replace_from(&mut self, t_s: f64, m: &MotionSegment) {
+        let (p0, _, _, psi_prev) = self.segment(t_s).at(t_s);
+        let keep = self.segments.partition_point(|s| s.t0 < t_s - 1e-9);
+        self.segments.truncate(keep);
+        let theta = m.pitch_deg.to_radians();
+        self.segments.push(Segment {
+            t0: t_s,
+            u: m.speed_mps,
+            theta,
+            theta_sin_cos: theta.sin_cos(),
+            psi0: m.yaw_deg.map(f64::to_radians).unwrap_or(psi_prev),
+            psi_rate: m.yaw_rate_dps.unwrap_or(0.0).to_radians(),
+            p0,
+        });
+    }
+
+    /// Number of motion segments in the plan.
+    pub fn n_segments(&self) -> usize {
+        self.segments.len()
+    }
+
     /// Number of leaders.
     pub fn n_leaders(&self) -> usize {
         self.offsets.len()
@@ -284,6 +315,36 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_replaced_plan_is_continuous_and_flies_the_new_segment() {
+        let mut s = VirtualStructure::new(&paper());
+        let before = s.leader(2, 60.0);
+        let new = MotionSegment {
+            from_s: 60.0,
+            speed_mps: 1.5,
+            pitch_deg: 0.0,
+            yaw_deg: Some(90.0),
+            yaw_rate_dps: None,
+        };
+        s.replace_from(60.0, &new);
+        // The helix planned from 120 s is gone; one segment starts at 60 s.
+        assert_eq!(s.n_segments(), 2);
+        let at = s.leader(2, 60.0);
+        assert!((at.position - before.position).norm() < 1e-12);
+        let later = s.leader(2, 160.0);
+        let expected = before.position + Vector3::new(0.0, 150.0, 0.0);
+        assert!((later.position - expected).norm() < 1e-9, "{:?}", later.position);
+        assert!((later.psi - std::f64::consts::FRAC_PI_2).abs() < 1e-15 && later.u == 1.5);
+        // Replacing at 0 replaces the whole plan.
+        s.replace_from(0.0, &new);
+        assert_eq!(s.n_segments(), 1);
+        // A node moved: the leader is at the reference point plus the new offset.
+        let mut s = VirtualStructure::new(&paper());
+        let origin = s.leader(0, 10.0).position - s.offsets[0];
+        s.set_offset(0, Vector3::new(0.0, -20.0, 5.0));
+        assert!((s.leader(0, 10.0).position - origin - Vector3::new(0.0, -20.0, 5.0)).norm() < 1e-12);
     }
 
     #[test]

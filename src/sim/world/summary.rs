@@ -73,6 +73,8 @@ pub struct FormationSummary {
     pub surfaced_s: Option<f64>,
     /// When, re-planned (`trapped.policy: replan`), it rejoined its node [s].
     pub rejoined_s: Option<f64>,
+    /// When the operator recalled it [s] (it surfaces as under `trapped.policy: surface`).
+    pub recalled_s: Option<f64>,
     /// Exponential-rate fit of this vehicle's V₂ (compare with `lambda_per_s`).
     pub v2_rate: Option<RateFit>,
 }
@@ -157,6 +159,7 @@ impl Summary {
                             trapped_s: None,
                             surfaced_s: None,
                             rejoined_s: None,
+                            recalled_s: None,
                             v2_rate: m.vehicle_fit(vehicle),
                         }
                     }),
