@@ -185,6 +185,21 @@ pub struct AckMsg {
     pub action: Option<String>,
     /// What went wrong (for `error`).
     pub detail: Option<String>,
+    /// An operator's command taken: its order of arrival.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seq: Option<u64>,
+    /// An operator's command taken: the step it applies at.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step: Option<u64>,
+    /// An operator's command taken: the time of that step [s].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub t_s: Option<f64>,
+    /// An `add_obstacle` taken: the obstacle's index.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obstacle: Option<usize>,
+    /// An operator's command refused: each problem with its path.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub errors: Option<Vec<FieldProblem>>,
 }
 
 #[derive(Serialize)]
@@ -276,7 +291,85 @@ pub fn end(status: crate::lifecycle::SessionStatus, reason: Option<&str>) -> Str
 /// An `ack` (or, with `detail`, an `error`) reply to a control message.
 pub fn ack(action: Option<&str>, detail: Option<String>) -> String {
     let kind = if detail.is_some() { "error" } else { "ack" };
-    to_json(&AckMsg { kind: kind.into(), action: action.map(str::to_string), detail })
+    to_json(&AckMsg {
+        kind: kind.into(),
+        action: action.map(str::to_string),
+        detail,
+        seq: None,
+        step: None,
+        t_s: None,
+        obstacle: None,
+        errors: None,
+    })
+}
+
+/// The `ack` of an operator's command taken over the stream.
+pub fn operator_ack(accepted: &OperatorAccepted) -> String {
+    to_json(&AckMsg {
+        kind: "ack".into(),
+        action: Some(accepted.command_type.clone()),
+        detail: None,
+        seq: Some(accepted.seq),
+        step: Some(accepted.step),
+        t_s: Some(accepted.t_s),
+        obstacle: accepted.obstacle,
+        errors: None,
+    })
+}
+
+/// The `error` of an operator's command refused over the stream (`action`: its `type`, when
+/// it had one).
+pub fn operator_refused(
+    action: Option<&str>,
+    detail: String,
+    errors: Option<Vec<FieldProblem>>,
+) -> String {
+    to_json(&AckMsg {
+        kind: "error".into(),
+        action: action.map(str::to_string),
+        detail: Some(detail),
+        seq: None,
+        step: None,
+        t_s: None,
+        obstacle: None,
+        errors,
+    })
+}
+
+/// `202 Accepted` of `POST /api/v1/sessions/{id}/commands`, and an entry of
+/// `GET /api/v1/sessions/{id}/operator-commands`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct OperatorAccepted {
+    /// Order of arrival, from 0 (a rerun's replayed commands keep theirs).
+    pub seq: u64,
+    /// The step at whose boundary it applies.
+    pub step: u64,
+    /// That step's time, step · dt [s].
+    pub t_s: f64,
+    /// For `add_obstacle`: the index the obstacle gets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obstacle: Option<usize>,
+    /// The command's `type`.
+    #[serde(skip)]
+    pub command_type: String,
+    /// The command as taken (without `at_s`), in the form it is sent.
+    #[schema(value_type = Object)]
+    pub command: serde_json::Value,
+}
+
+impl OperatorAccepted {
+    /// The wire form of a record of a run stepped at `dt_s`. The command's JSON form is the
+    /// contract itself (what `parse_operator` reads), so it is written as the core writes it.
+    pub fn new(r: &crate::sim::world::OperatorRecord, dt_s: f64) -> Self {
+        Self {
+            seq: r.seq,
+            step: r.step,
+            t_s: r.step as f64 * dt_s,
+            obstacle: r.obstacle,
+            command_type: r.command.kind().to_string(),
+            command: serde_json::to_value(&r.command).unwrap_or_default(),
+        }
+    }
 }
 
 fn to_json(value: &impl Serialize) -> String {

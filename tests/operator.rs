@@ -119,6 +119,7 @@ fn recall_brings_the_vehicle_to_the_surface_while_the_others_carry_on() {
     let f2 = formation(&summary, 2);
     assert_eq!(f2.recalled_s, Some(100.01));
     let surfaced = f2.surfaced_s.expect("it surfaces");
+    eprintln!("recalled at 100.01 s, surfaced at {surfaced:.2} s");
     assert!(surfaced > 100.01 && surfaced < 200.0, "surfaced at {surfaced}");
     assert!(events.iter().any(|(_, e)| matches!(e, EventKind::Surfaced)));
     let after = (surfaced / s.dt_s).round() as usize;
@@ -156,6 +157,7 @@ fn an_added_obstacle_is_sensed_and_avoided_and_a_removed_one_is_gone() {
         "vehicle 0's sonar finds it"
     );
     let min = formation(&summary, 0).min_clearance_m[0];
+    eprintln!("added obstacle: vehicle 0's least clearance {min:.2} m");
     assert!(min > 0.5, "vehicle 0 kept clear: least clearance {min} m");
     let passing = frames[7000..9000].iter().map(|f| f.vehicles[0].formation.unwrap().clearance_m);
     assert!(passing.fold(f64::INFINITY, f64::min) < 10.0, "it passed close by");

@@ -137,7 +137,7 @@ impl Worker {
     fn admit(&self, identity: Identity, replay: Replay) -> Result<Arc<Session>, SubmitError> {
         let Inner { registry, pool, .. } = self.inner.as_ref();
         let (admission, share) = (Admission::Stored, MemoryShare::WHOLE);
-        registry.admit_replaying(identity, admission, share, pool.as_ref(), replay)
+        registry.admit_replaying(identity, admission, share, pool.as_ref(), replay, &[])
     }
 
     /// Pulls and runs work until `stop` resolves, then hands back what it holds (its

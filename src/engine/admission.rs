@@ -11,8 +11,8 @@ use super::log::{EndInfo, Entry, Pending};
 use super::registry::Registry;
 use super::session::{Identity, Session, SessionFacts};
 use crate::lifecycle::{SessionStatus, unix_s};
-use crate::sim::scenario::{Scenario, ScenarioError};
-use crate::sim::world::{CommandRecord, Frame, VehicleFrame, World};
+use crate::sim::scenario::{FieldError, Scenario, ScenarioError};
+use crate::sim::world::{CommandRecord, Frame, OperatorRecord, VehicleFrame, World};
 use crate::store::NewSession;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -77,11 +77,12 @@ impl Registry {
         share: MemoryShare,
         executor: &dyn Executor,
     ) -> Result<Arc<Session>, SubmitError> {
-        self.admit_replaying(identity, admission, share, executor, None)
+        self.admit_replaying(identity, admission, share, executor, None, &[])
     }
 
     /// [`Self::admit`], a session under external control fed `replay` (a stored command log)
-    /// in place of a controller.
+    /// in place of a controller, and its world fed the operator's commands `operator` (those
+    /// kept for it: a rerun's, a recovered queued session's).
     pub fn admit_replaying(
         &self,
         identity: Identity,
@@ -89,8 +90,9 @@ impl Registry {
         share: MemoryShare,
         executor: &dyn Executor,
         replay: Option<Arc<[CommandRecord]>>,
+        operator: &[OperatorRecord],
     ) -> Result<Arc<Session>, SubmitError> {
-        let built = self.build(identity, replay)?;
+        let built = self.build(identity, replay, operator)?;
         let mut budget = self.budget.lock();
         self.make_room(&mut budget, &built.session, admission, share, executor)?;
         self.write_through(&built.session, admission)?;
@@ -105,13 +107,25 @@ impl Registry {
         &self,
         identity: Identity,
         replay: Option<Arc<[CommandRecord]>>,
+        operator: &[OperatorRecord],
     ) -> Result<Built, SubmitError> {
         let invalid = |e| {
             self.metrics.rejected_invalid.fetch_add(1, Ordering::Relaxed);
             SubmitError::Invalid(e)
         };
         let scenario = &identity.scenario;
-        let world = World::new(scenario, &self.config.limits).map_err(invalid)?;
+        let mut world = World::new(scenario, &self.config.limits).map_err(invalid)?;
+        for (k, record) in operator.iter().enumerate() {
+            world.replay_operator(record).map_err(|e| {
+                invalid(ScenarioError {
+                    errors: e
+                        .errors
+                        .into_iter()
+                        .map(|f| FieldError::new(format!("operator[{k}].{}", f.path), f.message))
+                        .collect(),
+                })
+            })?;
+        }
         let n_vehicles = world.n_vehicles();
         let reserved_bytes = self
             .check_log_size(world.n_steps(), world.record_every_steps(), n_vehicles)

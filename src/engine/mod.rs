@@ -28,6 +28,7 @@ mod executor;
 mod followed;
 pub(crate) mod local;
 mod log;
+mod operator;
 mod recovery;
 mod registry;
 mod session;
@@ -45,6 +46,8 @@ pub use errors::{ControlError, RerunError, SubmitError, SweepError, mib};
 pub(crate) use executor::{Executor, ExecutorStats, Start, StoredRunning};
 pub(crate) use log::Pending;
 pub use log::{EndInfo, Entry, FrameLog, LogRead};
+pub use operator::{MAX_WAITING_COMMANDS, OperateError};
+pub(crate) use operator::{OperatorState, take_waiting};
 pub use registry::EngineMetrics;
 pub(crate) use registry::Registry;
 pub(crate) use session::Identity;
@@ -184,6 +187,10 @@ impl Engine {
             return Err(RerunError::Control(ControlError::NotEnded));
         }
         let external = matches!(old.scenario.control, crate::sim::control::Control::External(_));
+        let operator = self.operator_commands(&old).map_err(|e| {
+            tracing::warn!(session = %id, "could not load its operator commands: {e}");
+            RerunError::Control(ControlError::Storage)
+        })?;
         let log = match external && replay {
             true => self.commands(&old).map_err(|e| {
                 tracing::warn!(session = %id, "could not load the command log: {e}");
@@ -198,6 +205,7 @@ impl Engine {
                 share,
                 self.executor.as_ref(),
                 log.map(Into::into),
+                &operator,
             )
             .map_err(RerunError::Submit)
     }

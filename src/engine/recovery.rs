@@ -204,7 +204,27 @@ impl Engine {
             document: s.document.into(),
             owner: s.owner,
         };
-        self.registry.admit(identity, admission, MemoryShare::WHOLE, self.executor.as_ref())
+        // A queued session may have taken operator commands before the restart.
+        let operator = match self.registry.store() {
+            Some(store) => store
+                .load_operator_commands(&s.id)
+                .and_then(|bodies| {
+                    bodies.iter().map(|b| crate::store::records::operator_record_from_json(b)).collect()
+                })
+                .map_err(|e| {
+                    tracing::warn!(session = %s.id, "could not load its operator commands: {e}");
+                    SubmitError::from(e)
+                })?,
+            None => Vec::new(),
+        };
+        self.registry.admit_replaying(
+            identity,
+            admission,
+            MemoryShare::WHOLE,
+            self.executor.as_ref(),
+            None,
+            &operator,
+        )
     }
 
     /// The session with this id; one that another node admitted to a shared store (a

@@ -57,6 +57,8 @@ pub(crate) struct Inner {
     pub unwritten_end: Option<UnwrittenEnd>,
     /// Under external control: the controller link's state (`control.rs`).
     pub control: Option<ControlState>,
+    /// The operator's commands taken, and those waiting for the worker (`operator.rs`).
+    pub operator: super::OperatorState,
 }
 
 impl Inner {
@@ -99,6 +101,9 @@ pub struct Session {
     pub(crate) progress_step: AtomicU64,
     /// Whether the session occupies a running slot of the scheduler.
     pub(crate) holds_slot: AtomicBool,
+    /// An operator's command waits for the worker stepping the session: it ends its chunk at
+    /// the next step.
+    pub(crate) operator_waiting: AtomicBool,
     pub(crate) inner: Mutex<Inner>,
     /// The frame log every client reads; `None` for an ended session whose log is only in the
     /// durable store (restored at start-up, or unloaded to free memory): see `Engine::log_of`.
@@ -187,6 +192,7 @@ impl Session {
         let Identity { id, seq, created, scenario, document, owner } = identity;
         let reserved = facts.reserved_bytes;
         let external = world.external().is_some();
+        let operator = super::OperatorState::replayed(world.operator_log().to_vec());
         Self {
             id,
             seq,
@@ -198,6 +204,7 @@ impl Session {
             cancel_requested: AtomicBool::new(false),
             progress_step: AtomicU64::new(0),
             holds_slot: AtomicBool::new(false),
+            operator_waiting: AtomicBool::new(false),
             inner: Mutex::new(Inner {
                 status: SessionStatus::Queued,
                 world: Some(world),
@@ -213,6 +220,7 @@ impl Session {
                 progress_written: None,
                 unwritten_end: None,
                 control: external.then(|| ControlState::new(None)),
+                operator,
             }),
             log: RwLock::new(Some(Arc::new(FrameLog::new(max_events)))),
             stored_frames: 0,
@@ -241,6 +249,7 @@ impl Session {
             cancel_requested: AtomicBool::new(false),
             progress_step: AtomicU64::new(step),
             holds_slot: AtomicBool::new(false),
+            operator_waiting: AtomicBool::new(false),
             inner: Mutex::new(Inner {
                 status: end.status,
                 world: None,
@@ -256,6 +265,7 @@ impl Session {
                 progress_written: None,
                 unwritten_end: None,
                 control: None,
+                operator: super::OperatorState::default(),
             }),
             log: RwLock::new(None),
             stored_frames: n_frames,

@@ -25,6 +25,9 @@ pub enum ApiError {
     /// A well-formed document that is not a valid sweep (each problem with its path).
     #[error("invalid sweep: {0}")]
     InvalidSweep(ScenarioError),
+    /// An operator's command that does not apply (each problem with its path).
+    #[error("invalid command: {0}")]
+    InvalidCommand(ScenarioError),
     /// No valid bearer token (or stream ticket) with auth on.
     #[error("{0}")]
     Unauthorized(String),
@@ -87,7 +90,9 @@ impl ApiError {
     pub fn status(&self) -> StatusCode {
         match self {
             Self::BadRequest(_) => StatusCode::BAD_REQUEST,
-            Self::InvalidScenario(_) | Self::InvalidSweep(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            Self::InvalidScenario(_) | Self::InvalidSweep(_) | Self::InvalidCommand(_) => {
+                StatusCode::UNPROCESSABLE_ENTITY
+            }
             Self::Unauthorized(_) => StatusCode::UNAUTHORIZED,
             Self::Forbidden(_) => StatusCode::FORBIDDEN,
             Self::MisdirectedRequest(_) => StatusCode::MISDIRECTED_REQUEST,
@@ -109,6 +114,7 @@ impl ApiError {
             Self::BadRequest(_) => "bad-request",
             Self::InvalidScenario(_) => "invalid-scenario",
             Self::InvalidSweep(_) => "invalid-sweep",
+            Self::InvalidCommand(_) => "invalid-command",
             Self::Unauthorized(_) => "unauthorized",
             Self::Forbidden(_) => "forbidden",
             Self::MisdirectedRequest(_) => "misdirected-request",
@@ -130,10 +136,14 @@ impl ApiError {
     pub fn problem(&self) -> Problem {
         let status = self.status();
         let (detail, errors) = match self {
-            Self::InvalidScenario(e) | Self::InvalidSweep(e) => (
+            Self::InvalidScenario(e) | Self::InvalidSweep(e) | Self::InvalidCommand(e) => (
                 format!(
                     "the {} has {} problem(s): {e}",
-                    if matches!(self, Self::InvalidSweep(_)) { "sweep" } else { "scenario" },
+                    match self {
+                        Self::InvalidSweep(_) => "sweep",
+                        Self::InvalidCommand(_) => "command",
+                        _ => "scenario",
+                    },
                     e.errors.len()
                 ),
                 Some(

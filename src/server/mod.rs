@@ -19,6 +19,7 @@ mod head;
 pub mod listener;
 mod metrics;
 mod openapi;
+mod operator;
 mod ops;
 pub mod origin;
 mod scenarios;
@@ -205,7 +206,11 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/sessions/{id}/pause", post(sessions::pause_session))
         .route("/api/v1/sessions/{id}/resume", post(sessions::resume_session))
         .route("/api/v1/sessions/{id}/trajectory", get(trajectory::get_trajectory))
-        .route("/api/v1/sessions/{id}/commands", get(control::get_commands))
+        .route(
+            "/api/v1/sessions/{id}/commands",
+            get(control::get_commands).post(operator::post_command),
+        )
+        .route("/api/v1/sessions/{id}/operator-commands", get(operator::get_operator_commands))
         .route("/api/v1/sweeps", post(sweeps::create_sweep).get(sweeps::list_sweeps))
         .route("/api/v1/sweeps/{id}", get(sweeps::get_sweep).delete(sweeps::delete_sweep))
         .route("/api/v1/sweeps/{id}/results", get(sweeps::get_results))

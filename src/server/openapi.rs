@@ -2,7 +2,7 @@
 //! document, committed; `tests/service.rs` fails when they differ (regenerate with
 //! `UPDATE_OPENAPI=1 cargo test --test service`).
 
-use super::{auth, control, ops, scenarios, sessions, sweeps, trajectory, ws};
+use super::{auth, control, operator, ops, scenarios, sessions, sweeps, trajectory, ws};
 use crate::wire;
 use utoipa::OpenApi;
 
@@ -31,6 +31,8 @@ use utoipa::OpenApi;
         ws::stream,
         control::control,
         control::get_commands,
+        operator::post_command,
+        operator::get_operator_commands,
         sweeps::create_sweep,
         sweeps::list_sweeps,
         sweeps::get_sweep,
@@ -72,6 +74,7 @@ use utoipa::OpenApi;
         wire::GapMsg,
         wire::EndMsg,
         wire::AckMsg,
+        wire::OperatorAccepted,
         wire::ClientMsg,
         scenarios::ScenarioDocument,
         trajectory::TrajectoryFormat,

@@ -398,6 +398,9 @@ async fn read_client(
 ) {
     while let Some(Ok(message)) = source.next().await {
         let reply = match message {
+            Message::Text(text) if is_operator_command(text.as_str()) => {
+                operator_reply(&engine, &id, text.as_bytes()).await
+            }
             Message::Text(text) => match serde_json::from_str::<ClientMsg>(text.as_str()) {
                 Ok(ClientMsg::Cancel) => {
                     // Acknowledge first, so that the ack reaches the client before the `end`
@@ -429,7 +432,8 @@ async fn read_client(
                 Err(e) => wire::ack(
                     None,
                     Some(format!(
-                        "expected {{\"type\": \"pause\" | \"resume\" | \"cancel\"}}: {e}"
+                        "expected {{\"type\": \"pause\" | \"resume\" | \"cancel\"}} or an \
+                         operator's command: {e}"
                     )),
                 ),
             },
@@ -441,6 +445,42 @@ async fn read_client(
         };
         if replies.send(reply).await.is_err() {
             break;
+        }
+    }
+}
+
+/// The `type`s of the operator's commands (`sim::world::operator`).
+const OPERATOR_TYPES: [&str; 5] =
+    ["recall", "set_node", "append_motion", "add_obstacle", "remove_obstacle"];
+
+/// Whether a client's message is an operator's command (by its `type`).
+fn is_operator_command(text: &str) -> bool {
+    #[derive(Deserialize)]
+    struct Typed<'a> {
+        #[serde(rename = "type", borrow)]
+        kind: Option<std::borrow::Cow<'a, str>>,
+    }
+    serde_json::from_str::<Typed<'_>>(text)
+        .ok()
+        .and_then(|t| t.kind)
+        .is_some_and(|k| OPERATOR_TYPES.contains(&k.as_ref()))
+}
+
+/// Takes an operator's command sent over the stream: its `ack` (step, seq) or `error` (with
+/// the problems' paths), as `POST .../commands` would answer.
+async fn operator_reply(engine: &Engine, id: &Uuid, body: &[u8]) -> String {
+    let kind = serde_json::from_slice::<serde_json::Value>(body)
+        .ok()
+        .and_then(|v| v.get("type").and_then(|t| t.as_str()).map(str::to_string));
+    let Some(session) = engine.get(id) else {
+        return wire::operator_refused(kind.as_deref(), "no such session".into(), None);
+    };
+    let (engine, body) = (engine.clone(), body.to_vec());
+    match super::blocking(move || super::operator::operate(&engine, &session, &body)).await {
+        Ok(Ok(accepted)) => wire::operator_ack(&accepted),
+        Ok(Err(e)) | Err(e) => {
+            let problems = super::operator::problems(&e);
+            wire::operator_refused(kind.as_deref(), e.problem().detail, problems)
         }
     }
 }

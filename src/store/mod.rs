@@ -370,6 +370,11 @@ pub trait RunStore: Send + Sync + std::fmt::Debug {
     fn load_run(&self, id: &Uuid) -> Result<Option<StoredRun>, StoreError>;
     /// The command log of an ended session under external control (`None`: none stored).
     fn load_commands(&self, id: &Uuid) -> Result<Option<String>, StoreError>;
+    /// Keeps an operator's command to a session (`body`: [`records::operator_record_json`]) as
+    /// its `seq`-th; returns once it is durable. A rerun replays every command kept.
+    fn add_operator_command(&self, id: &Uuid, seq: u64, body: &str) -> Result<(), StoreError>;
+    /// The operator's commands kept for a session, in order (empty: none).
+    fn load_operator_commands(&self, id: &Uuid) -> Result<Vec<String>, StoreError>;
     /// Deletes a session and its run.
     fn delete(&self, id: &Uuid) -> Result<(), StoreError>;
     /// Deletes the oldest ended sessions until at most `max_runs` ended sessions and

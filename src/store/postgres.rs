@@ -75,6 +75,12 @@ CREATE TABLE IF NOT EXISTS session_commands (
     session_id TEXT PRIMARY KEY REFERENCES sessions(id) ON DELETE CASCADE,
     body       TEXT NOT NULL
 );
+CREATE TABLE IF NOT EXISTS session_operator_commands (
+    session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+    seq        BIGINT NOT NULL,
+    body       TEXT NOT NULL,
+    PRIMARY KEY (session_id, seq)
+);
 ";
 
 /// Key of the advisory lock that serialises schema set-up between processes.
@@ -538,6 +544,37 @@ impl RunStore for PgStore {
                 .await
         })?;
         Ok(row.map(|(body,)| body))
+    }
+
+    fn add_operator_command(&self, id: &Uuid, seq: u64, body: &str) -> Result<(), StoreError> {
+        let pool = self.pool.clone();
+        let (id, body) = (id.to_string(), body.to_string());
+        self.write(async move {
+            sqlx::query(
+                "INSERT INTO session_operator_commands (session_id, seq, body) VALUES ($1, $2, $3)
+                 ON CONFLICT (session_id, seq) DO UPDATE SET body = $3",
+            )
+            .bind(id)
+            .bind(seq as i64)
+            .bind(body)
+            .execute(&pool)
+            .await
+            .map(|_| ())
+        })
+    }
+
+    fn load_operator_commands(&self, id: &Uuid) -> Result<Vec<String>, StoreError> {
+        let pool = self.pool.clone();
+        let id = id.to_string();
+        let rows: Vec<(String,)> = self.run(async move {
+            sqlx::query_as(
+                "SELECT body FROM session_operator_commands WHERE session_id = $1 ORDER BY seq",
+            )
+            .bind(id)
+            .fetch_all(&pool)
+            .await
+        })?;
+        Ok(rows.into_iter().map(|(body,)| body).collect())
     }
 
     fn delete(&self, id: &Uuid) -> Result<(), StoreError> {

@@ -82,6 +82,13 @@ const MIGRATIONS: &[&str] = &[
          session_id TEXT PRIMARY KEY REFERENCES sessions(id) ON DELETE CASCADE,
          body       TEXT NOT NULL
      );",
+    // 5: the operator's commands to a session, one row each, written as they are taken.
+    "CREATE TABLE session_operator_commands (
+         session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+         seq        INTEGER NOT NULL,
+         body       TEXT NOT NULL,
+         PRIMARY KEY (session_id, seq)
+     );",
 ];
 
 /// Free space [bytes] the store keeps for the ends (status, events, trajectory) of work it has
@@ -561,6 +568,26 @@ impl RunStore for SqliteStore {
                 |r| r.get(0),
             )
             .optional()?)
+    }
+
+    fn add_operator_command(&self, id: &Uuid, seq: u64, body: &str) -> Result<(), StoreError> {
+        self.write(|tx| {
+            tx.execute(
+                "INSERT OR REPLACE INTO session_operator_commands (session_id, seq, body)
+                 VALUES (?1, ?2, ?3)",
+                params![id.to_string(), seq as i64, body],
+            )?;
+            Ok(())
+        })
+    }
+
+    fn load_operator_commands(&self, id: &Uuid) -> Result<Vec<String>, StoreError> {
+        let conn = self.conn();
+        let mut stmt = conn.prepare(
+            "SELECT body FROM session_operator_commands WHERE session_id = ?1 ORDER BY seq",
+        )?;
+        let rows = stmt.query_map(params![id.to_string()], |r| r.get(0))?;
+        Ok(rows.collect::<Result<_, _>>()?)
     }
 
     fn delete(&self, id: &Uuid) -> Result<(), StoreError> {

@@ -42,7 +42,7 @@ enum ChunkEnd {
 fn run_chunk(
     world: &mut World,
     target: u64,
-    cancel: &AtomicBool,
+    (cancel, operator): (&AtomicBool, &AtomicBool),
     out: &mut Vec<Pending>,
     ctl: Option<&mut ChunkControl>,
 ) -> ChunkEnd {
@@ -74,6 +74,10 @@ fn run_chunk(
         }
         if world.frame().step.is_multiple_of(CANCEL_CHECK_EVERY) && cancel.load(Ordering::Relaxed) {
             return ChunkEnd::Cancelled;
+        }
+        // An operator's command waits: hand the world back at this step boundary.
+        if operator.load(Ordering::Relaxed) {
+            break;
         }
     }
     if world.is_done() { ChunkEnd::Done } else { ChunkEnd::Continue }
@@ -236,7 +240,8 @@ pub(super) fn step_session(pool: &LocalPool, session: Arc<Session>) {
 
     let mut batch = Vec::new();
     let outcome = catch_unwind(AssertUnwindSafe(|| {
-        run_chunk(&mut world, target, &session.cancel_requested, &mut batch, ctl.as_mut())
+        let flags = (&session.cancel_requested, &session.operator_waiting);
+        run_chunk(&mut world, target, flags, &mut batch, ctl.as_mut())
     }));
     let stepped = world.frame().step.saturating_sub(step);
     registry.metrics.steps.fetch_add(stepped, Ordering::Relaxed);
@@ -250,6 +255,9 @@ pub(super) fn step_session(pool: &LocalPool, session: Arc<Session>) {
 
     let mut inner = session.lock();
     inner.on_worker = false;
+    if session.operator_waiting.load(Ordering::Relaxed) {
+        crate::engine::take_waiting(registry.store(), &session, &mut inner, &mut world);
+    }
     if let (Some(c), Some(ctl)) = (inner.control.as_mut(), ctl) {
         c.chunk = ctl;
     }
