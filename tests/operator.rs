@@ -30,7 +30,10 @@ fn step_to(w: &mut World, step: u64, frames: &mut Vec<Frame>, events: &mut Vec<(
     }
 }
 
-fn fly(s: &Scenario, commands: &[(f64, serde_json::Value)]) -> (Vec<Frame>, Vec<(u64, EventKind)>, Summary, World) {
+fn fly(
+    s: &Scenario,
+    commands: &[(f64, serde_json::Value)],
+) -> (Vec<Frame>, Vec<(u64, EventKind)>, Summary, World) {
     let mut w = world(s);
     let (mut frames, mut events) = (vec![w.frame().clone()], Vec::new());
     for (at, c) in commands {
@@ -50,15 +53,19 @@ fn formation(summary: &Summary, i: usize) -> &shoal::sim::world::FormationSummar
 
 fn converged(summary: &Summary, i: usize) -> bool {
     let f = formation(summary, i);
-    f.final_range_error_m.abs() < 0.1 && f.final_psi_le_rad.abs() < DEG && f.final_theta_le_rad.abs() < DEG
+    f.final_range_error_m.abs() < 0.1
+        && f.final_psi_le_rad.abs() < DEG
+        && f.final_theta_le_rad.abs() < DEG
 }
 
 #[test]
 fn set_node_moves_one_leader_by_the_offset_at_its_step_and_the_vehicle_follows() {
     let s = paper();
     let (base, _, base_summary, _) = fly(&s, &[]);
-    let (frames, events, summary, _) =
-        fly(&s, &[(100.0, json!({"type": "set_node", "vehicle": 1, "offset_m": [0.0, 12.0, -7.5]}))]);
+    let (frames, events, summary, _) = fly(
+        &s,
+        &[(100.0, json!({"type": "set_node", "vehicle": 1, "offset_m": [0.0, 12.0, -7.5]}))],
+    );
     // The offset is from the leaders' centroid at t = 0.
     let leaders = &s.structure.as_ref().unwrap().leaders_m;
     let centroid = leaders.iter().map(|l| Vector3::from(*l)).sum::<Vector3<f64>>() / 4.0;
@@ -69,7 +76,10 @@ fn set_node_moves_one_leader_by_the_offset_at_its_step_and_the_vehicle_follows()
     assert_eq!(frames[..k as usize], base[..k as usize], "nothing changes before its step");
     for at in [k as usize, k as usize + 5000] {
         for i in 0..4 {
-            let (a, b) = (frames[at].vehicles[i].formation.unwrap(), base[at].vehicles[i].formation.unwrap());
+            let (a, b) = (
+                frames[at].vehicles[i].formation.unwrap(),
+                base[at].vehicles[i].formation.unwrap(),
+            );
             let d = Vector3::from(a.leader_m) - Vector3::from(b.leader_m);
             let want = if i == 1 { moved } else { Vector3::zeros() };
             assert!((d - want).norm() < 1e-9, "vehicle {i} at step {at}: leader moved by {d:?}");
@@ -80,7 +90,10 @@ fn set_node_moves_one_leader_by_the_offset_at_its_step_and_the_vehicle_follows()
     for i in 0..4 {
         assert!(converged(&summary, i), "vehicle {i}: {:?}", formation(&summary, i));
     }
-    assert_eq!(formation(&summary, 0).final_range_error_m, formation(&base_summary, 0).final_range_error_m);
+    assert_eq!(
+        formation(&summary, 0).final_range_error_m,
+        formation(&base_summary, 0).final_range_error_m
+    );
 }
 
 #[test]
@@ -123,7 +136,8 @@ fn recall_brings_the_vehicle_to_the_surface_while_the_others_carry_on() {
     assert!(surfaced > 100.01 && surfaced < 200.0, "surfaced at {surfaced}");
     assert!(events.iter().any(|(_, e)| matches!(e, EventKind::Surfaced)));
     let after = (surfaced / s.dt_s).round() as usize;
-    let deepest = frames[after..].iter().map(|f| f.vehicles[2].state.eta[2]).fold(f64::MIN, f64::max);
+    let deepest =
+        frames[after..].iter().map(|f| f.vehicles[2].state.eta[2]).fold(f64::MIN, f64::max);
     assert!(deepest <= 0.5, "stays at the surface: deepest {deepest} m after surfacing");
     // From its recall its commands are the autopilot's, then nothing.
     let last = frames.last().unwrap();
@@ -148,7 +162,10 @@ fn an_added_obstacle_is_sensed_and_avoided_and_a_removed_one_is_gone() {
     let (frames, events, summary, _) = fly(
         &s,
         &[
-            (40.0, json!({"type": "add_obstacle", "obstacle": {"sphere": {"center_m": centre, "radius_m": 3.0}}})),
+            (
+                40.0,
+                json!({"type": "add_obstacle", "obstacle": {"sphere": {"center_m": centre, "radius_m": 3.0}}}),
+            ),
             (90.0, json!({"type": "remove_obstacle", "obstacle": 0, "at_s": 110.0})),
         ],
     );
@@ -164,7 +181,13 @@ fn an_added_obstacle_is_sensed_and_avoided_and_a_removed_one_is_gone() {
     // Absent before its step and after its removal.
     assert!(frames[4000].vehicles[0].formation.unwrap().clearance_m.is_infinite());
     assert!(frames[4001].vehicles[0].formation.unwrap().clearance_m.is_finite());
-    assert!(frames[11_000..].iter().all(|f| f.vehicles.iter().all(|v| v.formation.unwrap().clearance_m.is_infinite())));
+    assert!(
+        frames[11_000..].iter().all(|f| f.vehicles.iter().all(|v| v
+            .formation
+            .unwrap()
+            .clearance_m
+            .is_infinite()))
+    );
     for i in 0..4 {
         assert!(converged(&summary, i), "vehicle {i}: {:?}", formation(&summary, i));
     }
@@ -176,8 +199,14 @@ fn a_world_fed_the_recorded_commands_is_the_same_run_bit_for_bit() {
     s.duration_s = 200.0;
     let commands = [
         (20.0, json!({"type": "set_node", "vehicle": 3, "offset_m": [-20.0, 5.0, 6.0]})),
-        (30.0, json!({"type": "add_obstacle", "obstacle": {"cylinder": {"center_m": [300.0, 40.0], "radius_m": 4.0}}})),
-        (30.0, json!({"type": "append_motion", "speed_mps": 2.5, "yaw_rate_dps": 1.0, "at_s": 95.5})),
+        (
+            30.0,
+            json!({"type": "add_obstacle", "obstacle": {"cylinder": {"center_m": [300.0, 40.0], "radius_m": 4.0}}}),
+        ),
+        (
+            30.0,
+            json!({"type": "append_motion", "speed_mps": 2.5, "yaw_rate_dps": 1.0, "at_s": 95.5}),
+        ),
         (50.0, json!({"type": "recall", "vehicle": 0, "at_s": 130.0})),
         (60.0, json!({"type": "remove_obstacle", "obstacle": 0, "at_s": 70.0})),
     ];

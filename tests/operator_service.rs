@@ -32,7 +32,9 @@ impl Served {
         let deadline = Instant::now() + Duration::from_secs(60);
         loop {
             let s: Value = self.get(&format!("/api/v1/sessions/{id}")).await.json().await.unwrap();
-            if ["completed", "failed", "cancelled", "interrupted"].contains(&s["status"].as_str().unwrap()) {
+            if ["completed", "failed", "cancelled", "interrupted"]
+                .contains(&s["status"].as_str().unwrap())
+            {
                 return s;
             }
             assert!(Instant::now() < deadline, "waited too long: {s}");
@@ -54,7 +56,8 @@ impl Served {
 
 /// The paper's formation, paced at 60× so that it is live while the test talks to it.
 fn paced_paper() -> Value {
-    let mut doc = serde_json::to_value(shoal::sim::scenario::preset("paper-no-obstacles").unwrap()).unwrap();
+    let mut doc =
+        serde_json::to_value(shoal::sim::scenario::preset("paper-no-obstacles").unwrap()).unwrap();
     doc["duration_s"] = json!(240.0);
     doc["realtime_factor"] = json!(60.0);
     doc
@@ -102,9 +105,18 @@ async fn commands_over_rest_and_the_socket_shape_the_run_and_a_rerun_repeats_it(
                     "obstacle": {"sphere": {"center_m": [420.0, 60.0, 40.0], "radius_m": 4.0}}}),
         )
         .await;
-    assert_eq!((status, added["step"].as_u64(), added["obstacle"].as_u64()), (202, Some(10_000), Some(0)), "{added}");
+    assert_eq!(
+        (status, added["step"].as_u64(), added["obstacle"].as_u64()),
+        (202, Some(10_000), Some(0)),
+        "{added}"
+    );
     // Over the socket: a new segment at 90 s and vehicle 2's recall at 120 s.
-    send(&mut ws, json!({"type": "append_motion", "speed_mps": 2.0, "yaw_deg": 45.0, "at_s": 90.0}).to_string()).await;
+    send(
+        &mut ws,
+        json!({"type": "append_motion", "speed_mps": 2.0, "yaw_deg": 45.0, "at_s": 90.0})
+            .to_string(),
+    )
+    .await;
     send(&mut ws, json!({"type": "recall", "vehicle": 2, "at_s": 120.0}).to_string()).await;
     send(&mut ws, json!({"type": "recall", "vehicle": 9}).to_string()).await;
     let mut acks = Vec::new();
@@ -120,8 +132,14 @@ async fn commands_over_rest_and_the_socket_shape_the_run_and_a_rerun_repeats_it(
     };
     assert_eq!(end["status"], "completed", "{end}");
     assert_eq!(acks.len(), 3, "{acks:?}");
-    assert_eq!((acks[0]["type"].as_str(), acks[0]["action"].as_str(), acks[0]["step"].as_u64()), (Some("ack"), Some("append_motion"), Some(9000)));
-    assert_eq!((acks[1]["action"].as_str(), acks[1]["step"].as_u64(), acks[1]["seq"].as_u64()), (Some("recall"), Some(12_000), Some(3)));
+    assert_eq!(
+        (acks[0]["type"].as_str(), acks[0]["action"].as_str(), acks[0]["step"].as_u64()),
+        (Some("ack"), Some("append_motion"), Some(9000))
+    );
+    assert_eq!(
+        (acks[1]["action"].as_str(), acks[1]["step"].as_u64(), acks[1]["seq"].as_u64()),
+        (Some("recall"), Some(12_000), Some(3))
+    );
     assert_eq!(acks[2]["type"], "error");
     assert_eq!(acks[2]["errors"][0]["path"], "vehicle", "{}", acks[2]);
     // Each applied at its step, in step order, as an `operator` event.
@@ -137,16 +155,28 @@ async fn commands_over_rest_and_the_socket_shape_the_run_and_a_rerun_repeats_it(
     let plain = String::from_utf8(common::cli_trajectory(&doc, &dir.join("plain"), "csv")).unwrap();
     let set_t = set_step as f64 * 0.01;
     let leaders = doc["structure"]["leaders_m"].as_array().unwrap();
-    let centroid: Vec<f64> = (0..3).map(|k| leaders.iter().map(|l| l[k].as_f64().unwrap()).sum::<f64>() / 4.0).collect();
+    let centroid: Vec<f64> =
+        (0..3).map(|k| leaders.iter().map(|l| l[k].as_f64().unwrap()).sum::<f64>() / 4.0).collect();
     let was: Vec<f64> = (0..3).map(|k| leaders[1][k].as_f64().unwrap() - centroid[k]).collect();
     let (moved, base) = (leader_at(&csv, 1, set_t + 0.1), leader_at(&plain, 1, set_t + 0.1));
     for (k, want) in [0.0, -15.0, -9.0].iter().enumerate() {
-        assert!((moved[k] - base[k] - (want - was[k])).abs() < 1e-6, "axis {k}: {moved:?} vs {base:?}");
+        assert!(
+            (moved[k] - base[k] - (want - was[k])).abs() < 1e-6,
+            "axis {k}: {moved:?} vs {base:?}"
+        );
     }
-    assert_eq!(leader_at(&csv, 0, set_t + 0.1), leader_at(&plain, 0, set_t + 0.1), "vehicle 0's leader unmoved");
+    assert_eq!(
+        leader_at(&csv, 0, set_t + 0.1),
+        leader_at(&plain, 0, set_t + 0.1),
+        "vehicle 0's leader unmoved"
+    );
     // From 90 s the structure flies north-east at 2 m/s: 10 s later it has gone 20 m.
     let (a, b) = (leader_at(&csv, 0, 90.0), leader_at(&csv, 0, 100.0));
-    assert!(((b[0] - a[0]) - 20.0 * 0.5f64.sqrt()).abs() < 1e-3 && ((b[1] - a[1]) - 20.0 * 0.5f64.sqrt()).abs() < 1e-3, "{a:?} → {b:?}");
+    assert!(
+        ((b[0] - a[0]) - 20.0 * 0.5f64.sqrt()).abs() < 1e-3
+            && ((b[1] - a[1]) - 20.0 * 0.5f64.sqrt()).abs() < 1e-3,
+        "{a:?} → {b:?}"
+    );
     // Vehicle 2 surfaced after its recall.
     let s: Value = served.get(&format!("/api/v1/sessions/{id}")).await.json().await.unwrap();
     let v2 = &s["summary"]["vehicles"][2]["formation"];
@@ -154,8 +184,10 @@ async fn commands_over_rest_and_the_socket_shape_the_run_and_a_rerun_repeats_it(
     assert!(v2["surfaced_s"].as_f64().is_some_and(|t| t > 120.0), "{v2}");
 
     // Kept with the run: listed in order, and a rerun (replaying them) gives the same bytes.
-    let listed: Value = served.get(&format!("/api/v1/sessions/{id}/operator-commands")).await.json().await.unwrap();
-    let kinds: Vec<&str> = listed.as_array().unwrap().iter().map(|c| c["command"]["type"].as_str().unwrap()).collect();
+    let listed: Value =
+        served.get(&format!("/api/v1/sessions/{id}/operator-commands")).await.json().await.unwrap();
+    let kinds: Vec<&str> =
+        listed.as_array().unwrap().iter().map(|c| c["command"]["type"].as_str().unwrap()).collect();
     assert_eq!(kinds, ["set_node", "add_obstacle", "append_motion", "recall"], "{listed}");
     let r = served.post(&format!("/api/v1/sessions/{id}/rerun"), &json!(null)).await;
     assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
@@ -167,7 +199,8 @@ async fn commands_over_rest_and_the_socket_shape_the_run_and_a_rerun_repeats_it(
     assert_eq!(status, 409);
     served.stop();
     let served = Served::start(&dir.join("data"), &[]);
-    let again: Value = served.get(&format!("/api/v1/sessions/{id}/operator-commands")).await.json().await.unwrap();
+    let again: Value =
+        served.get(&format!("/api/v1/sessions/{id}/operator-commands")).await.json().await.unwrap();
     assert_eq!(again, listed);
     let r = served.post(&format!("/api/v1/sessions/{id}/rerun"), &json!(null)).await;
     assert_eq!(r.status(), 200);
@@ -188,7 +221,10 @@ async fn bad_commands_are_refused_with_their_paths() {
         (json!({"type": "recall", "vehicle": 0, "at_s": 0.0}), "at_s"),
         (json!({"type": "recall", "vehicle": 0, "at_s": 1000.0}), "at_s"),
         (json!({"type": "append_motion", "speed_mps": 1.0, "pitch_deg": 120.0}), "pitch_deg"),
-        (json!({"type": "add_obstacle", "obstacle": {"sphere": {"center_m": [0, 0, 0], "radius_m": 0}}}), "obstacle.sphere.radius_m"),
+        (
+            json!({"type": "add_obstacle", "obstacle": {"sphere": {"center_m": [0, 0, 0], "radius_m": 0}}}),
+            "obstacle.sphere.radius_m",
+        ),
         (json!({"type": "remove_obstacle", "obstacle": 0}), "obstacle"),
         (json!({"type": "teleport"}), "type"),
         (json!([1, 2]), "(root)"),
@@ -197,14 +233,17 @@ async fn bad_commands_are_refused_with_their_paths() {
         assert_eq!(status, 422, "{c}: {p}");
         assert_eq!(p["errors"][0]["path"], path, "{c}: {p}");
     }
-    let listed: Value = served.get(&format!("/api/v1/sessions/{id}/operator-commands")).await.json().await.unwrap();
+    let listed: Value =
+        served.get(&format!("/api/v1/sessions/{id}/operator-commands")).await.json().await.unwrap();
     assert_eq!(listed, json!([]), "nothing refused is kept");
     // Open loop has no formation to command.
     let open = serde_json::to_value(shoal::sim::scenario::preset("remus-turn").unwrap()).unwrap();
     let other = served.submit(&open).await;
     let (status, p) = served.command(&other, &json!({"type": "recall", "vehicle": 0})).await;
     assert!(status == 422 && p["errors"][0]["path"] == "type" || status == 409, "{status} {p}");
-    let (status, _) = served.command("00000000-0000-0000-0000-000000000000", &json!({"type": "recall", "vehicle": 0})).await;
+    let (status, _) = served
+        .command("00000000-0000-0000-0000-000000000000", &json!({"type": "recall", "vehicle": 0}))
+        .await;
     assert_eq!(status, 404);
 }
 
@@ -221,7 +260,12 @@ async fn a_command_reaches_a_session_a_worker_is_stepping() {
     let id = served.submit(&doc).await;
     let mut taken = Vec::new();
     for k in 0..5 {
-        let (status, r) = served.command(&id, &json!({"type": "set_node", "vehicle": 0, "offset_m": [0.0, k as f64, 0.0]})).await;
+        let (status, r) = served
+            .command(
+                &id,
+                &json!({"type": "set_node", "vehicle": 0, "offset_m": [0.0, k as f64, 0.0]}),
+            )
+            .await;
         if status == 409 {
             break;
         }
@@ -231,6 +275,7 @@ async fn a_command_reaches_a_session_a_worker_is_stepping() {
     assert!(!taken.is_empty());
     assert!(taken.windows(2).all(|w| w[0] <= w[1]), "{taken:?}");
     served.wait_ended(&id).await;
-    let listed: Value = served.get(&format!("/api/v1/sessions/{id}/operator-commands")).await.json().await.unwrap();
+    let listed: Value =
+        served.get(&format!("/api/v1/sessions/{id}/operator-commands")).await.json().await.unwrap();
     assert_eq!(listed.as_array().unwrap().len(), taken.len());
 }

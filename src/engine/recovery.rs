@@ -209,7 +209,10 @@ impl Engine {
             Some(store) => store
                 .load_operator_commands(&s.id)
                 .and_then(|bodies| {
-                    bodies.iter().map(|b| crate::store::records::operator_record_from_json(b)).collect()
+                    bodies
+                        .iter()
+                        .map(|b| crate::store::records::operator_record_from_json(b))
+                        .collect()
                 })
                 .map_err(|e| {
                     tracing::warn!(session = %s.id, "could not load its operator commands: {e}");

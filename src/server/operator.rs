@@ -39,9 +39,8 @@ pub(super) fn operate(
         ApiError::InvalidCommand(ScenarioError::single("(root)", "the body is not UTF-8"))
     })?;
     let (command, at_s) = parse_operator(text).map_err(ApiError::InvalidCommand)?;
-    let record = engine
-        .operate(session, command, at_s)
-        .map_err(|e| refused(e, &session.id.to_string()))?;
+    let record =
+        engine.operate(session, command, at_s).map_err(|e| refused(e, &session.id.to_string()))?;
     Ok(OperatorAccepted::new(&record, session.facts.dt_s))
 }
 

@@ -13,9 +13,8 @@ use crate::sim::control::{Lateral, Setpoint, VehicleCommand, Vertical};
 use crate::sim::model::Actuators;
 use crate::sim::sweep::{VariantOutcome, VariantStatus};
 use crate::sim::world::{
-    Actuator, CommandRecord, Event, EventKind, FinalState, FormationSummary, LinkSummary, OperatorRecord,
-    RateFit,
-    Summary, VehicleSummary,
+    Actuator, CommandRecord, Event, EventKind, FinalState, FormationSummary, LinkSummary,
+    OperatorRecord, RateFit, Summary, VehicleSummary,
 };
 use serde::{Deserialize, Serialize};
 
@@ -215,7 +214,11 @@ impl From<&FormationSummary> for FormationRecord {
             final_psi_le_rad: f.final_psi_le_rad,
             final_e_q_radps: f.final_e_q_radps,
             final_e_r_radps: f.final_e_r_radps,
-            min_clearance_m: f.min_clearance_m.iter().map(|c| c.is_finite().then_some(*c)).collect(),
+            min_clearance_m: f
+                .min_clearance_m
+                .iter()
+                .map(|c| c.is_finite().then_some(*c))
+                .collect(),
             collided: f.collided,
             u_d_clamped_s: f.u_d_clamped_s,
             trapped: f.trapped,
@@ -239,11 +242,7 @@ impl From<FormationRecord> for FormationSummary {
             final_psi_le_rad: r.final_psi_le_rad,
             final_e_q_radps: r.final_e_q_radps,
             final_e_r_radps: r.final_e_r_radps,
-            min_clearance_m: r
-                .min_clearance_m
-                .iter()
-                .map(|c| c.unwrap_or(f64::INFINITY))
-                .collect(),
+            min_clearance_m: r.min_clearance_m.iter().map(|c| c.unwrap_or(f64::INFINITY)).collect(),
             collided: r.collided,
             u_d_clamped_s: r.u_d_clamped_s,
             trapped: r.trapped,
@@ -315,9 +314,15 @@ struct EventRecord {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 enum EventKindRecord {
-    SaturationStart { actuator: ActuatorRecord },
-    SaturationEnd { actuator: ActuatorRecord },
-    ObstacleDetected { obstacle: usize },
+    SaturationStart {
+        actuator: ActuatorRecord,
+    },
+    SaturationEnd {
+        actuator: ActuatorRecord,
+    },
+    ObstacleDetected {
+        obstacle: usize,
+    },
     CollisionStart,
     CollisionEnd,
     ClampStart,
@@ -327,7 +332,9 @@ enum EventKindRecord {
     Rejoined,
     CommandHeld,
     PacketLost,
-    ControllerLog { log: String },
+    ControllerLog {
+        log: String,
+    },
     /// An operator's command, in the contract's JSON form (`docs/contracts.md`).
     Operator {
         seq: u64,

@@ -196,7 +196,11 @@ impl From<&world::FormationSummary> for FormationSummary {
             final_psi_le_rad: f.final_psi_le_rad,
             final_e_q_radps: f.final_e_q_radps,
             final_e_r_radps: f.final_e_r_radps,
-            min_clearance_m: f.min_clearance_m.iter().map(|c| c.is_finite().then_some(*c)).collect(),
+            min_clearance_m: f
+                .min_clearance_m
+                .iter()
+                .map(|c| c.is_finite().then_some(*c))
+                .collect(),
             collided: f.collided,
             u_d_clamped_s: f.u_d_clamped_s,
             trapped: f.trapped,

@@ -362,21 +362,23 @@ impl FormationRun {
             // steered to a stop: thrust and fins go to zero and it coasts (`coast`), or it is
             // recalled to the surface on the autopilot (`surface`, Remark 4).
             // The operator's recall takes the vehicle over as the `surface` policy does.
-            _ if trapped || self.vehicles[i].recall.is_some() => match self.vehicles[i].recall.as_mut() {
-                None => self.vehicles[i]
-                    .replan
-                    .as_mut()
-                    .and_then(|r| r.back_off_command(plant, state))
-                    .unwrap_or_default(),
-                Some(recall) => {
-                    let (command, surfaced) = recall.command(plant, state);
-                    if surfaced {
-                        self.vehicles[i].surfaced_at_s = Some(t_s);
-                        push(events, EventKind::Surfaced);
+            _ if trapped || self.vehicles[i].recall.is_some() => {
+                match self.vehicles[i].recall.as_mut() {
+                    None => self.vehicles[i]
+                        .replan
+                        .as_mut()
+                        .and_then(|r| r.back_off_command(plant, state))
+                        .unwrap_or_default(),
+                    Some(recall) => {
+                        let (command, surfaced) = recall.command(plant, state);
+                        if surfaced {
+                            self.vehicles[i].surfaced_at_s = Some(t_s);
+                            push(events, EventKind::Surfaced);
+                        }
+                        command
                     }
-                    command
                 }
-            },
+            }
             Derivatives::CommandFilter => {
                 let omega = self.spec.command_filter.omega_radps;
                 let zeta = self.spec.command_filter.zeta;

@@ -33,8 +33,8 @@ use crate::sim::scenario::{Limits, Scenario, ScenarioError};
 use external::{Outside, Source};
 use formation::FormationRun;
 use metrics::FormationMetrics;
-use operator::OperatorLog;
 use nalgebra::{Vector3, Vector6};
+use operator::OperatorLog;
 
 /// What one vehicle looks like at one instant: the state at t and the command computed from it
 /// (applied over [t, t + dt]).
@@ -542,10 +542,7 @@ impl World {
         if step > self.n_steps {
             return Err(ScenarioError::single(
                 "at_s",
-                format!(
-                    "after the run's end ({} s)",
-                    self.n_steps as f64 * self.dt_s
-                ),
+                format!("after the run's end ({} s)", self.n_steps as f64 * self.dt_s),
             ));
         }
         if self.operator.len() >= MAX_OPERATOR_COMMANDS {

@@ -322,8 +322,8 @@ mod tests {
             paths(&OperatorCommand::RemoveObstacle { obstacle: 2 }),
             Some(vec!["obstacle".into()])
         );
-        let sphere = serde_json::from_str(r#"{"sphere": {"center_m": [0, 0, 0], "radius_m": -1}}"#)
-            .unwrap();
+        let sphere =
+            serde_json::from_str(r#"{"sphere": {"center_m": [0, 0, 0], "radius_m": -1}}"#).unwrap();
         assert_eq!(
             paths(&OperatorCommand::AddObstacle { obstacle: sphere }),
             Some(vec!["obstacle.sphere.radius_m".into()])

@@ -344,7 +344,9 @@ mod tests {
         let mut s = VirtualStructure::new(&paper());
         let origin = s.leader(0, 10.0).position - s.offsets[0];
         s.set_offset(0, Vector3::new(0.0, -20.0, 5.0));
-        assert!((s.leader(0, 10.0).position - origin - Vector3::new(0.0, -20.0, 5.0)).norm() < 1e-12);
+        assert!(
+            (s.leader(0, 10.0).position - origin - Vector3::new(0.0, -20.0, 5.0)).norm() < 1e-12
+        );
     }
 
     #[test]
