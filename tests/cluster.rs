@@ -7,7 +7,7 @@
 //! (the binary), which `. .ci/services.sh` sets. Without them the tests say so and pass,
 //! unless `SHOAL_REQUIRE_CLUSTER=1` (set by `.ci/test`, so CI cannot skip them).
 
-use futures_util::StreamExt;
+use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -547,4 +547,86 @@ async fn a_run_under_an_external_controller_whose_worker_dies_fails_and_the_cont
     assert_eq!(v["status"], "failed", "{v}");
     heir.stop();
     api.stop();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn operator_commands_through_any_api_node_reach_the_worker_and_survive_its_loss() {
+    let Some(svc) = services("operator") else { return };
+    let first = svc.node("api", &[]);
+    let second = svc.node("api", &[]);
+    // 60 s at 10× real time: 6 s, live while the test talks to it.
+    let doc = session_doc(60.0, 10.0);
+    let id = first.created("/api/v1/sessions", &doc).await;
+    let path = format!("/api/v1/sessions/{id}");
+    // No worker yet: the command waits for one, then is refused as busy (503), not lost.
+    let r = first.post(&format!("{path}/commands"), &json!({"type": "recall", "vehicle": 0})).await;
+    assert_eq!(r.status(), 503, "{}", r.text().await.unwrap());
+    let doomed = svc.node("worker", &["--workers", "1"]);
+    first.wait_for(&path, 30, |v| v["status"] == "running").await;
+
+    let post = |node: &Served, c: Value| {
+        let (url, http) = (format!("{}{path}/commands", node.base), node.http.clone());
+        async move {
+            let r = http.post(url).json(&c).send().await.unwrap();
+            (r.status().as_u16(), r.json::<Value>().await.unwrap())
+        }
+    };
+    let (status, set) =
+        post(&first, json!({"type": "set_node", "vehicle": 3, "offset_m": [-10.0, 5.0, 4.0]}))
+            .await;
+    assert_eq!(status, 202, "{set}");
+    let (status, added) = post(
+        &second,
+        json!({"type": "add_obstacle", "at_s": 45.0,
+               "obstacle": {"sphere": {"center_m": [250.0, 40.0, 10.0], "radius_m": 3.0}}}),
+    )
+    .await;
+    assert_eq!(
+        (status, added["step"].as_u64(), added["obstacle"].as_u64()),
+        (202, Some(4500), Some(3)),
+        "{added}"
+    );
+    let (status, bad) = post(&second, json!({"type": "recall", "vehicle": 7})).await;
+    assert_eq!((status, bad["errors"][0]["path"].as_str()), (422, Some("vehicle")), "{bad}");
+    // Over the second node's stream socket: a recall at 50 s.
+    let url = format!("{}{path}/stream", second.base.replace("http://", "ws://"));
+    let (mut ws, _) = tokio_tungstenite::connect_async(url).await.unwrap();
+    ws.send(Message::Text(
+        json!({"type": "recall", "vehicle": 1, "at_s": 50.0}).to_string().into(),
+    ))
+    .await
+    .unwrap();
+    let ack = loop {
+        let Message::Text(t) = ws.next().await.unwrap().unwrap() else { continue };
+        let v: Value = serde_json::from_str(t.as_str()).unwrap();
+        if v["type"] == "ack" || v["type"] == "error" {
+            break v;
+        }
+    };
+    assert_eq!((ack["type"].as_str(), ack["step"].as_u64()), (Some("ack"), Some(5000)), "{ack}");
+
+    // The worker dies; another runs the session again from the start with every command kept.
+    let heir = svc.node("worker", &["--workers", "1"]);
+    doomed.kill_9();
+    let done =
+        first.wait_for(&path, 90, |v| v["status"] == "completed" || v["status"] == "failed").await;
+    assert_eq!(done["status"], "completed", "{done}");
+    let listed = second.json(&format!("{path}/operator-commands")).await;
+    let steps: Vec<u64> =
+        listed.as_array().unwrap().iter().map(|c| c["step"].as_u64().unwrap()).collect();
+    assert_eq!(steps, [set["step"].as_u64().unwrap(), 4500, 5000], "{listed}");
+    let csv = first.text(&format!("{path}/trajectory?format=csv")).await;
+    // A rerun through the other node replays them on the worker: the same bytes.
+    let r = second.post(&format!("{path}/rerun"), &json!(null)).await;
+    assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
+    second.wait_for(&path, 90, |v| v["status"] == "completed").await;
+    assert!(
+        second.text(&format!("{path}/trajectory?format=csv")).await == csv,
+        "the rerun differs"
+    );
+    let s = first.json(&path).await;
+    assert_eq!(s["summary"]["vehicles"][1]["formation"]["recalled_s"], 50.0, "{s}");
+    heir.stop();
+    second.stop();
+    first.stop();
 }

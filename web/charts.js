@@ -348,7 +348,7 @@ export class ChartSet {
       const r = rowEnd.findIndex((end) => end < tx);
       if (r < 0) continue;
       const ty = top + 1 * pr + r * rowH;
-      g.fillStyle = 'rgba(255,255,255,0.8)';
+      g.fillStyle = 'rgba(255,255,255,0.88)';
       g.fillRect(tx, ty, tw, rowH - pr);
       g.fillStyle = col;
       g.fillText(text, tx + 2 * pr, ty + 0.5 * pr);

@@ -115,15 +115,24 @@ export class OperatorPanel {
       return `Session ${sessionEnded(this.status) ? this.status : 'ended'}: operator commands need a running session.`;
     }
     if (this.closed) return 'Stream closed: reopen the session to send commands.';
-    const kind = this.scenario?.control?.kind ?? (this.run?.hasFormation ? 'formation' : null);
-    if (kind !== 'formation') return `Not under formation control (control.kind ${kind ? `"${kind}"` : 'unknown'}): no operator commands.`;
+    if (!this.formation()) {
+      const kind = this.scenario?.control?.kind;
+      return `Not under formation control (control.kind ${kind ? `"${kind}"` : 'unknown'}): no operator commands.`;
+    }
     return '';
   }
 
-  /** Greys the forms (a disabled fieldset) with the reason, or enables them. */
+  formation() {
+    const kind = this.scenario?.control?.kind;
+    return kind ? kind === 'formation' : !!this.run?.hasFormation;
+  }
+
+  /** Greys the forms (a disabled fieldset) with the reason, or enables them. A session never
+   *  under formation control keeps the reason line only: the forms mean nothing there. */
   update() {
     const why = this.reason();
     this.el.fields.disabled = !!why;
+    this.el.fields.hidden = !!this.id && !this.formation();
     this.el.panel.classList.toggle('off', !!why);
     this.el.reason.textContent = why;
     this.el.remove.disabled = !!why || !this.el.rm.options.length || this.el.rm.options[0].value === '';

@@ -8,10 +8,12 @@ use super::{
     sweep_control_subject, variant_subject,
 };
 use crate::engine::{
-    EndInfo, Executor, ExecutorStats, Registry, Session, Start, StoredRunning, SweepJob,
+    EndInfo, Executor, ExecutorStats, OperateError, Registry, Session, Start, StoredRunning,
+    SweepJob,
 };
 use crate::lifecycle::{SessionStatus, SweepStatus};
 use crate::sim::control::Control;
+use crate::sim::world::{OperatorCommand, OperatorRecord};
 use crate::store::{PgStore, RunStore, StoreError, StoredSession, StoredSweep};
 use async_nats::jetstream::consumer;
 use futures_util::StreamExt;
@@ -230,6 +232,16 @@ impl Executor for Broker {
 
     fn command_taken(&self, _session: &Arc<Session>) {
         // Never called: controllers attach on the worker (`controller_relay`).
+    }
+
+    fn relay_operator(
+        &self,
+        session: &Arc<Session>,
+        command: &OperatorCommand,
+        at_s: Option<f64>,
+    ) -> Option<Result<OperatorRecord, OperateError>> {
+        let client = self.conn.client.clone();
+        Some(self.runtime.block_on(super::operator::relay(&client, session, command, at_s)))
     }
 
     fn restart_wait(&self, _session: &Arc<Session>, _due: std::time::Instant) {

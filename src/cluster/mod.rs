@@ -27,6 +27,7 @@
 pub mod api;
 pub mod codec;
 pub mod controllers;
+pub mod operator;
 pub mod worker;
 
 use async_nats::jetstream::{self, consumer, stream};

@@ -24,6 +24,7 @@ use crate::lifecycle::{SessionStatus, SweepStatus, from_unix_s};
 use crate::sim::control::Control;
 use crate::sim::scenario::{Limits, parse_scenario};
 use crate::sim::sweep::{Sweep, parse_sweep};
+use crate::sim::world::OperatorRecord;
 use crate::store::{PgStore, RunEnd, RunStore, StoredRow};
 use async_nats::jetstream::{AckKind, Message};
 use futures_util::StreamExt;
@@ -134,10 +135,15 @@ impl Worker {
 
     /// Admits a session its API node stored (nothing is written here) and starts it on the
     /// pool, within the memory budget of this worker's registry, replaying `replay` if given.
-    fn admit(&self, identity: Identity, replay: Replay) -> Result<Arc<Session>, SubmitError> {
+    fn admit(
+        &self,
+        identity: Identity,
+        replay: Replay,
+        operator: &[OperatorRecord],
+    ) -> Result<Arc<Session>, SubmitError> {
         let Inner { registry, pool, .. } = self.inner.as_ref();
         let (admission, share) = (Admission::Stored, MemoryShare::WHOLE);
-        registry.admit_replaying(identity, admission, share, pool.as_ref(), replay, &[])
+        registry.admit_replaying(identity, admission, share, pool.as_ref(), replay, operator)
     }
 
     /// Pulls and runs work until `stop` resolves, then hands back what it holds (its
@@ -301,6 +307,12 @@ impl Worker {
             }
         };
         let external = matches!(scenario.control, Control::External(_));
+        let formation = matches!(scenario.control, Control::Formation(_));
+        // Every command the operator gave it (a worker lost mid-run, a rerun): the same run.
+        let operator = match formation {
+            true => super::operator::stored(&inner.store, id).await?,
+            false => Vec::new(),
+        };
         let to_replay = controllers::replay_for(&inner.store, id, external, &work, delivered);
         let replay = match to_replay.await? {
             Ok(replay) => replay,
@@ -315,7 +327,7 @@ impl Worker {
             owner: stored.owner,
         };
         let me = self.clone();
-        let submitted = blocking(move || me.admit(identity, replay)).await?;
+        let submitted = blocking(move || me.admit(identity, replay, &operator)).await?;
         let session = match submitted {
             Ok(s) => s,
             Err(SubmitError::ShuttingDown) => return self.hand_back(&message).await,
@@ -324,6 +336,10 @@ impl Worker {
         let log = session.log().ok_or("a new session without its log")?;
         if external && !work.replay {
             inner.controllers.serve(&session, &log);
+        }
+        if formation {
+            let client = inner.conn.client.clone();
+            super::operator::serve(client, inner.store.clone(), session.clone(), log.clone());
         }
         let started = crate::lifecycle::unix_now_s();
         let store = inner.store.clone();

@@ -38,6 +38,11 @@ impl Durable {
     pub fn store(&self) -> &dyn RunStore {
         self.store.as_ref()
     }
+
+    /// The store, shared.
+    pub fn shared_store(&self) -> Arc<dyn RunStore> {
+        self.store.clone()
+    }
 }
 
 /// A count of writes the store could not take yet: while it is 0 the writer thread looks at

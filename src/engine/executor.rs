@@ -5,9 +5,11 @@
 //! come back through `followed.rs`). Neither holds the engine: each holds the shared
 //! [`Registry`](super::Registry) at most, so there is no reference cycle.
 
+use super::operator::OperateError;
 use super::session::Session;
 use super::sweep_job::SweepJob;
 use crate::lifecycle::SessionStatus;
+use crate::sim::world::{OperatorCommand, OperatorRecord};
 use crate::store::{StoreError, StoredSession, StoredSweep};
 use std::sync::Arc;
 use uuid::Uuid;
@@ -106,4 +108,15 @@ pub(crate) trait Executor: Send + Sync + std::fmt::Debug {
     /// A controller attached while `session` waits: its wait restarts with deadline `due`
     /// (the attach timeout gives way to the command timeout). Never blocks.
     fn restart_wait(&self, session: &Arc<Session>, due: std::time::Instant);
+
+    /// An operator's command for `session` where it runs elsewhere (a cluster's worker):
+    /// `None` where the engine's own world takes it (the local pool). Blocking.
+    fn relay_operator(
+        &self,
+        _session: &Arc<Session>,
+        _command: &OperatorCommand,
+        _at_s: Option<f64>,
+    ) -> Option<Result<OperatorRecord, OperateError>> {
+        None
+    }
 }

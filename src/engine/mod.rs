@@ -47,7 +47,7 @@ pub(crate) use executor::{Executor, ExecutorStats, Start, StoredRunning};
 pub(crate) use log::Pending;
 pub use log::{EndInfo, Entry, FrameLog, LogRead};
 pub use operator::{MAX_WAITING_COMMANDS, OperateError};
-pub(crate) use operator::{OperatorState, take_waiting};
+pub(crate) use operator::{OperatorState, operate_on, take_waiting};
 pub use registry::EngineMetrics;
 pub(crate) use registry::Registry;
 pub(crate) use session::Identity;

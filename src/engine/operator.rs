@@ -12,7 +12,7 @@ use crate::sim::scenario::ScenarioError;
 use crate::sim::world::{OperatorCommand, OperatorRecord, World};
 use crate::store::{RunStore, StoreError, records};
 use std::sync::atomic::Ordering;
-use std::sync::mpsc;
+use std::sync::{Arc, mpsc};
 use std::time::Duration;
 
 /// Commands waiting for one session's worker at once; beyond, [`OperateError::Busy`].
@@ -47,6 +47,8 @@ pub enum OperateError {
 /// A command waiting for the worker that steps its session.
 #[derive(Debug)]
 pub(crate) struct Waiting {
+    /// Where the command is kept (the caller's store: a cluster worker's is not its registry's).
+    store: Option<Arc<dyn RunStore>>,
     command: OperatorCommand,
     at_s: Option<f64>,
     reply: mpsc::SyncSender<Result<OperatorRecord, OperateError>>,
@@ -95,14 +97,10 @@ fn take(
 
 /// The worker stepping `session` hands it `world` between two chunks: the waiting commands
 /// are taken (the session's lock held as `inner`).
-pub(crate) fn take_waiting(
-    store: Option<&dyn RunStore>,
-    session: &Session,
-    inner: &mut Inner,
-    world: &mut World,
-) {
+pub(crate) fn take_waiting(session: &Session, inner: &mut Inner, world: &mut World) {
     session.operator_waiting.store(false, Ordering::Relaxed);
     for w in std::mem::take(&mut inner.operator.waiting) {
+        let store = w.store.as_deref();
         let result = take(store, session, &mut inner.operator, world, w.command, w.at_s);
         let _ = w.reply.send(result);
     }
@@ -111,53 +109,74 @@ pub(crate) fn take_waiting(
 impl Engine {
     /// Gives a live session an operator's command (`at_s`: when; `None`: the next step) and
     /// returns its record once it is durable. Blocking: a store write, and possibly a wait of
-    /// one step for the worker stepping the session.
+    /// one step for the worker stepping the session (in a cluster: a request to the worker
+    /// process running it).
     pub fn operate(
         &self,
-        session: &Session,
+        session: &Arc<Session>,
         command: OperatorCommand,
         at_s: Option<f64>,
     ) -> Result<OperatorRecord, OperateError> {
-        let store = self.registry.store();
-        let received = {
-            let mut inner = session.lock();
-            if inner.has_ended() {
-                return Err(OperateError::Ended);
-            }
-            let Inner { world, operator, on_worker, .. } = &mut *inner;
-            match world.as_mut() {
-                Some(world) => return take(store, session, operator, world, command, at_s),
-                None if !*on_worker => return Err(OperateError::Ended),
-                None => {}
-            }
-            if operator.waiting.len() >= MAX_WAITING_COMMANDS {
-                return Err(OperateError::Busy(format!(
-                    "{MAX_WAITING_COMMANDS} commands wait for this session already"
-                )));
-            }
-            let (reply, received) = mpsc::sync_channel(1);
-            operator.waiting.push(Waiting { command, at_s, reply });
-            session.operator_waiting.store(true, Ordering::Relaxed);
-            received
-        };
-        match received.recv_timeout(TAKE_TIMEOUT) {
-            Ok(result) => result,
-            Err(mpsc::RecvTimeoutError::Timeout) => {
-                Err(OperateError::Busy("the session's worker did not take the command".into()))
-            }
-            // The session ended with the command still waiting.
-            Err(mpsc::RecvTimeoutError::Disconnected) => Err(OperateError::Ended),
+        if session.lock().has_ended() {
+            return Err(OperateError::Ended);
         }
+        if let Some(relayed) = self.executor.relay_operator(session, &command, at_s) {
+            return relayed;
+        }
+        operate_on(self.registry.shared_store(), session, command, at_s)
     }
+}
 
-    /// The operator's commands a session took, in order: its own while it is in memory, else
-    /// the store's. Blocking I/O.
-    pub fn operator_commands(&self, session: &Session) -> Result<Vec<OperatorRecord>, StoreError> {
-        let log = session.lock().operator.log.clone();
-        if !log.is_empty() {
-            return Ok(log);
+/// [`Engine::operate`] where the world is: taken by `session`'s world, kept in `store`. A
+/// cluster's worker calls it for the sessions it runs.
+pub(crate) fn operate_on(
+    store: Option<Arc<dyn RunStore>>,
+    session: &Session,
+    command: OperatorCommand,
+    at_s: Option<f64>,
+) -> Result<OperatorRecord, OperateError> {
+    let received = {
+        let mut inner = session.lock();
+        if inner.has_ended() {
+            return Err(OperateError::Ended);
         }
-        stored_operator_commands(self.registry.store(), session)
+        let Inner { world, operator, on_worker, .. } = &mut *inner;
+        match world.as_mut() {
+            Some(world) => {
+                return take(store.as_deref(), session, operator, world, command, at_s);
+            }
+            None if !*on_worker => return Err(OperateError::Ended),
+            None => {}
+        }
+        if operator.waiting.len() >= MAX_WAITING_COMMANDS {
+            return Err(OperateError::Busy(format!(
+                "{MAX_WAITING_COMMANDS} commands wait for this session already"
+            )));
+        }
+        let (reply, received) = mpsc::sync_channel(1);
+        operator.waiting.push(Waiting { store, command, at_s, reply });
+        session.operator_waiting.store(true, Ordering::Relaxed);
+        received
+    };
+    match received.recv_timeout(TAKE_TIMEOUT) {
+        Ok(result) => result,
+        Err(mpsc::RecvTimeoutError::Timeout) => {
+            Err(OperateError::Busy("the session's worker did not take the command".into()))
+        }
+        // The session ended with the command still waiting.
+        Err(mpsc::RecvTimeoutError::Disconnected) => Err(OperateError::Ended),
+    }
+}
+
+impl Engine {
+    /// The operator's commands a session took, in order: the store's, which holds every one
+    /// taken (in a cluster the API node's copy of the session knows only those replayed into
+    /// it at admission); without a store, the session's own. Blocking I/O.
+    pub fn operator_commands(&self, session: &Session) -> Result<Vec<OperatorRecord>, StoreError> {
+        match self.registry.store() {
+            Some(store) => stored_operator_commands(Some(store), session),
+            None => Ok(session.lock().operator.log.clone()),
+        }
     }
 }
 

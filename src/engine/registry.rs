@@ -95,6 +95,11 @@ impl Registry {
         self.durable.as_ref().map(Durable::store)
     }
 
+    /// The durable store, shared (`None`: memory only).
+    pub fn shared_store(&self) -> Option<Arc<dyn RunStore>> {
+        self.durable.as_ref().map(Durable::shared_store)
+    }
+
     /// The creation order of the next session.
     pub fn next_seq(&self) -> u64 {
         self.next_seq.fetch_add(1, Ordering::Relaxed)

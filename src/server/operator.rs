@@ -32,7 +32,7 @@ fn refused(e: OperateError, id: &str) -> ApiError {
 /// Parses and gives `session` the command in `body` (blocking: call it off the async threads).
 pub(super) fn operate(
     engine: &Engine,
-    session: &Session,
+    session: &Arc<Session>,
     body: &[u8],
 ) -> Result<OperatorAccepted, ApiError> {
     let text = std::str::from_utf8(body).map_err(|_| {

@@ -721,7 +721,9 @@ try {
     const title = await page.evaluate((t) => {
       const d = window.__shoal.chartDefs().find((x) => x.id === 'c-range');
       d.u.setCursor({ left: d.u.valToPos(t, 'x'), top: 20 });
-      return d.u.over.title;
+      const title = d.u.over.title;
+      d.u.setCursor({ left: -10, top: -10 }); // the cursor off the plot again (the screenshot)
+      return title;
     }, ops[0].t);
     assert(title.includes('operator: recall vehicle 1'), `tooltip "${title}"`);
     await page.evaluate(() => { document.querySelector('aside').scrollTop = 0; document.querySelector('main').scrollTop = 0; });
@@ -756,9 +758,10 @@ try {
     const r = await page.evaluate(() => ({
       shown: !document.getElementById('op-panel').hidden,
       disabled: document.getElementById('op-fields').disabled,
+      formsHidden: document.getElementById('op-fields').hidden,
       reason: document.getElementById('op-reason').textContent,
     }));
-    assert(r.shown && r.disabled && /formation control/.test(r.reason) && r.reason.includes('open_loop'), `open loop: ${JSON.stringify(r)}`);
+    assert(r.shown && r.disabled && r.formsHidden && /formation control/.test(r.reason) && r.reason.includes('open_loop'), `open loop: ${JSON.stringify(r)}`);
     await page.click('#cancel');
     await waitEnded(id, 15000);
     return `replay: ${replay.ops} operator markers; open loop: "${r.reason}"`;

@@ -256,7 +256,7 @@ pub(super) fn step_session(pool: &LocalPool, session: Arc<Session>) {
     let mut inner = session.lock();
     inner.on_worker = false;
     if session.operator_waiting.load(Ordering::Relaxed) {
-        crate::engine::take_waiting(registry.store(), &session, &mut inner, &mut world);
+        crate::engine::take_waiting(&session, &mut inner, &mut world);
     }
     if let (Some(c), Some(ctl)) = (inner.control.as_mut(), ctl) {
         c.chunk = ctl;
