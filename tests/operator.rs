@@ -86,7 +86,17 @@ fn set_node_moves_one_leader_by_the_offset_at_its_step_and_the_vehicle_follows()
         }
     }
     // The jump is a new initial error: vehicle 1 closes it; the others never noticed.
-    assert!(frames[k as usize].vehicles[1].formation.unwrap().range_error_m.abs() > 5.0);
+    let jump = frames[k as usize].vehicles[1].formation.unwrap().range_error_m;
+    assert!(jump.abs() > 5.0);
+    let last_out = frames
+        .iter()
+        .rposition(|f| f.vehicles[1].formation.unwrap().range_error_m.abs() >= 0.1)
+        .unwrap();
+    eprintln!(
+        "set_node: |r_e - c| = {:.2} m at the jump, below 0.1 m for good {:.2} s later",
+        jump.abs(),
+        frames[last_out + 1].t_s - 100.01
+    );
     for i in 0..4 {
         assert!(converged(&summary, i), "vehicle {i}: {:?}", formation(&summary, i));
     }
@@ -123,6 +133,10 @@ fn append_motion_replaces_the_plan_from_its_step_and_the_formation_reconverges()
     let f = formation(&summary, 0);
     assert_eq!(f.reconverged_s.len(), 1, "{:?}", f.reconverged_s);
     assert!(f.reconverged_s[0].is_some_and(|t| t > 0.0 && t < 120.0), "{:?}", f.reconverged_s);
+    eprintln!(
+        "append_motion at 60 s: vehicle 0 converged again {:.2} s later",
+        f.reconverged_s[0].unwrap()
+    );
 }
 
 #[test]

@@ -360,45 +360,28 @@ async fn serve_attaches(
     log: Arc<FrameLog>,
     shutdown: watch::Receiver<bool>,
 ) {
-    let mut requests = match client.subscribe(attach_subject(&session.id)).await {
-        Ok(s) => s,
-        Err(e) => {
-            tracing::error!(session = %session.id, "cannot take controllers: {e}");
-            return;
-        }
-    };
-    let mut changes = log.subscribe();
-    loop {
-        changes.borrow_and_update();
-        if log.end().is_some() {
-            return;
-        }
-        tokio::select! {
-            _ = changes.changed() => {}
-            request = requests.next() => {
-                let Some(request) = request else { return };
-                let Some(reply) = request.reply.clone() else { continue };
-                let answer = match serde_json::from_slice::<AttachRequest>(&request.payload) {
-                    Err(e) => AttachAnswer::Refused {
-                        refused: Refusal::NotExternal,
-                        message: format!("a malformed attach request: {e}"),
-                    },
-                    Ok(AttachRequest { link }) => {
-                        match attach_here(&client, &controllers, &session, &log, link, &shutdown)
-                            .await
-                        {
-                            Ok(()) => AttachAnswer::Attached { ok: true },
-                            Err((refused, message)) => AttachAnswer::Refused { refused, message },
-                        }
+    let subject = attach_subject(&session.id);
+    super::answer_while_live(&client, subject, &log, "controllers", |payload| {
+        let (client, controllers) = (client.clone(), controllers.clone());
+        let (session, log, shutdown) = (session.clone(), log.clone(), shutdown.clone());
+        async move {
+            let answer = match serde_json::from_slice::<AttachRequest>(&payload) {
+                Err(e) => AttachAnswer::Refused {
+                    refused: Refusal::NotExternal,
+                    message: format!("a malformed attach request: {e}"),
+                },
+                Ok(AttachRequest { link }) => {
+                    match attach_here(&client, &controllers, &session, &log, link, &shutdown).await
+                    {
+                        Ok(()) => AttachAnswer::Attached { ok: true },
+                        Err((refused, message)) => AttachAnswer::Refused { refused, message },
                     }
-                };
-                let body = serde_json::to_vec(&answer).unwrap_or_default();
-                if let Err(e) = client.publish(reply, body.into()).await {
-                    tracing::warn!(session = %session.id, "could not answer an attach: {e}");
                 }
-            }
+            };
+            serde_json::to_vec(&answer).unwrap_or_default()
         }
-    }
+    })
+    .await;
 }
 
 /// Attaches a controller on link `link` and starts driving it.

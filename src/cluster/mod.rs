@@ -189,3 +189,50 @@ impl Connection {
         self.work.get_consumer(VARIANTS_CONSUMER).await
     }
 }
+
+/// Answers the requests on `subject` (the reply body `answer` makes of each payload, one at a
+/// time) until `log` ends: how a worker serves a session it runs (controllers' attaches,
+/// operator commands). `what` names them in the log.
+pub(crate) async fn answer_while_live<F>(
+    client: &async_nats::Client,
+    subject: String,
+    log: &crate::engine::FrameLog,
+    what: &str,
+    mut answer: impl FnMut(bytes::Bytes) -> F,
+) where
+    F: std::future::Future<Output = Vec<u8>>,
+{
+    use futures_util::StreamExt;
+    let mut requests = match client.subscribe(subject.clone()).await {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!(subject, "cannot take {what}: {e}");
+            return;
+        }
+    };
+    let mut changes = log.subscribe();
+    loop {
+        changes.borrow_and_update();
+        if log.end().is_some() {
+            return;
+        }
+        tokio::select! {
+            _ = changes.changed() => {}
+            request = requests.next() => {
+                let Some(request) = request else { return };
+                let Some(reply) = request.reply.clone() else { continue };
+                let body = answer(request.payload.clone()).await;
+                if let Err(e) = client.publish(reply, body.into()).await {
+                    tracing::warn!(subject, "could not answer one of the {what}: {e}");
+                }
+            }
+        }
+    }
+}
+
+/// Runs blocking work (a store call) off the async threads.
+pub(crate) async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> T + Send + 'static,
+) -> Result<T, BrokerError> {
+    Ok(tokio::task::spawn_blocking(f).await?)
+}

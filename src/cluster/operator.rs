@@ -10,11 +10,11 @@
 //! [`RETRY_EVERY`] for up to [`NO_WORKER_WAIT`], then refuses the command as busy.
 
 use crate::engine::{FrameLog, OperateError, Session, operate_on};
+use crate::sim::control::Control;
 use crate::sim::scenario::{FieldError, ScenarioError};
 use crate::sim::world::{OperatorCommand, OperatorRecord};
 use crate::store::{PgStore, RunStore, records};
 use async_nats::Client;
-use futures_util::StreamExt;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::time::Duration;
@@ -135,69 +135,62 @@ pub(crate) async fn relay(
 }
 
 /// The worker's side: takes the commands for `session` (which it runs) until its log ends.
+/// Formation control only: no other session takes commands.
 pub(crate) fn serve(
     client: Client,
     store: Arc<PgStore>,
-    session: Arc<Session>,
-    log: Arc<FrameLog>,
+    session: &Arc<Session>,
+    log: &Arc<FrameLog>,
 ) {
+    if !matches!(session.scenario.control, Control::Formation(_)) {
+        return;
+    }
+    let (session, log) = (session.clone(), log.clone());
     tokio::spawn(async move {
-        let mut requests = match client.subscribe(operator_subject(&session.id)).await {
-            Ok(s) => s,
-            Err(e) => {
-                tracing::error!(session = %session.id, "cannot take operator commands: {e}");
-                return;
-            }
-        };
-        let mut changes = log.subscribe();
-        loop {
-            changes.borrow_and_update();
-            if log.end().is_some() {
-                return;
-            }
-            tokio::select! {
-                _ = changes.changed() => {}
-                request = requests.next() => {
-                    let Some(request) = request else { return };
-                    let Some(reply) = request.reply.clone() else { continue };
-                    let answer = match serde_json::from_slice::<OperatorRequest>(&request.payload) {
-                        Err(e) => OperatorAnswer::Refused {
-                            refused: Refusal::Invalid,
-                            message: format!("a malformed operator request: {e}"),
-                            errors: vec![("(root)".into(), e.to_string())],
-                        },
-                        Ok(OperatorRequest { command, at_s }) => {
-                            let (store, s) = (store.clone(), session.clone());
-                            let taken = tokio::task::spawn_blocking(move || {
-                                let store: Arc<dyn RunStore> = store;
-                                operate_on(Some(store), &s, command, at_s)
-                            })
-                            .await;
-                            match taken {
-                                Ok(Ok(record)) => OperatorAnswer::Taken {
-                                    taken: records::operator_record_json(&record),
-                                },
-                                Ok(Err(e)) => e.into(),
-                                Err(e) => OperateError::Busy(format!("the worker: {e}")).into(),
-                            }
+        let subject = operator_subject(&session.id);
+        super::answer_while_live(&client, subject, &log, "operator commands", |payload| {
+            let (store, session) = (store.clone(), session.clone());
+            async move {
+                let answer = match serde_json::from_slice::<OperatorRequest>(&payload) {
+                    Err(e) => OperatorAnswer::Refused {
+                        refused: Refusal::Invalid,
+                        message: format!("a malformed operator request: {e}"),
+                        errors: vec![("(root)".into(), e.to_string())],
+                    },
+                    Ok(OperatorRequest { command, at_s }) => {
+                        let (store, s) = (store.clone(), session.clone());
+                        let taken = tokio::task::spawn_blocking(move || {
+                            let store: Arc<dyn RunStore> = store;
+                            operate_on(Some(store), &s, command, at_s)
+                        })
+                        .await;
+                        match taken {
+                            Ok(Ok(record)) => OperatorAnswer::Taken {
+                                taken: records::operator_record_json(&record),
+                            },
+                            Ok(Err(e)) => e.into(),
+                            Err(e) => OperateError::Busy(format!("the worker: {e}")).into(),
                         }
-                    };
-                    let body = serde_json::to_vec(&answer).unwrap_or_default();
-                    if let Err(e) = client.publish(reply, body.into()).await {
-                        tracing::warn!(session = %session.id, "could not answer a command: {e}");
                     }
-                }
+                };
+                serde_json::to_vec(&answer).unwrap_or_default()
             }
-        }
+        })
+        .await;
     });
 }
 
-/// The commands the store keeps for session `id`, for the worker that pulled it to replay.
-pub(crate) async fn stored(
+/// The commands the store keeps for session `id` (under `control`), for the worker that pulled
+/// it to replay.
+pub(crate) async fn stored_for(
     store: &Arc<PgStore>,
     id: Uuid,
+    control: &Control,
 ) -> Result<Vec<OperatorRecord>, super::BrokerError> {
+    if !matches!(control, Control::Formation(_)) {
+        return Ok(Vec::new());
+    }
     let store = store.clone();
-    let bodies = tokio::task::spawn_blocking(move || store.load_operator_commands(&id)).await??;
+    let bodies = super::blocking(move || store.load_operator_commands(&id)).await??;
     Ok(bodies.iter().map(|b| records::operator_record_from_json(b)).collect::<Result<_, _>>()?)
 }

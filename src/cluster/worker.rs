@@ -13,18 +13,16 @@
 use super::codec::{
     self, ControlMessage, RunEndMessage, RunStart, SessionWork, VariantWork, split_batches,
 };
-use super::controllers::{self, Replay};
-use super::{ClusterConfig, Connection, KIND_HEADER, STEP_HEADER, run_subject};
+use super::controllers;
+use super::{ClusterConfig, Connection, KIND_HEADER, STEP_HEADER, blocking, run_subject};
 use crate::engine::local::{LocalPool, VariantEnd, run_variant};
 use crate::engine::{
-    Admission, EngineConfig, Executor, Identity, MemoryShare, Registry, Session, SubmitError, Work,
-    lock,
+    Admission, EngineConfig, Executor, Identity, MemoryShare, Registry, SubmitError, Work, lock,
 };
 use crate::lifecycle::{SessionStatus, SweepStatus, from_unix_s};
 use crate::sim::control::Control;
 use crate::sim::scenario::{Limits, parse_scenario};
 use crate::sim::sweep::{Sweep, parse_sweep};
-use crate::sim::world::OperatorRecord;
 use crate::store::{PgStore, RunEnd, RunStore, StoredRow};
 use async_nats::jetstream::{AckKind, Message};
 use futures_util::StreamExt;
@@ -131,19 +129,6 @@ impl Worker {
 
     fn is_closing(&self) -> bool {
         self.inner.registry.is_closing()
-    }
-
-    /// Admits a session its API node stored (nothing is written here) and starts it on the
-    /// pool, within the memory budget of this worker's registry, replaying `replay` if given.
-    fn admit(
-        &self,
-        identity: Identity,
-        replay: Replay,
-        operator: &[OperatorRecord],
-    ) -> Result<Arc<Session>, SubmitError> {
-        let Inner { registry, pool, .. } = self.inner.as_ref();
-        let (admission, share) = (Admission::Stored, MemoryShare::WHOLE);
-        registry.admit_replaying(identity, admission, share, pool.as_ref(), replay, operator)
     }
 
     /// Pulls and runs work until `stop` resolves, then hands back what it holds (its
@@ -307,12 +292,8 @@ impl Worker {
             }
         };
         let external = matches!(scenario.control, Control::External(_));
-        let formation = matches!(scenario.control, Control::Formation(_));
         // Every command the operator gave it (a worker lost mid-run, a rerun): the same run.
-        let operator = match formation {
-            true => super::operator::stored(&inner.store, id).await?,
-            false => Vec::new(),
-        };
+        let operator = super::operator::stored_for(&inner.store, id, &scenario.control).await?;
         let to_replay = controllers::replay_for(&inner.store, id, external, &work, delivered);
         let replay = match to_replay.await? {
             Ok(replay) => replay,
@@ -326,8 +307,14 @@ impl Worker {
             document: stored.document.into(),
             owner: stored.owner,
         };
-        let me = self.clone();
-        let submitted = blocking(move || me.admit(identity, replay, &operator)).await?;
+        // Admitted as its API node stored it (nothing is written here), within the memory
+        // budget of this worker's registry.
+        let (registry, pool) = (inner.registry.clone(), inner.pool.clone());
+        let submitted = blocking(move || {
+            let (admission, share) = (Admission::Stored, MemoryShare::WHOLE);
+            registry.admit_replaying(identity, admission, share, pool.as_ref(), replay, &operator)
+        })
+        .await?;
         let session = match submitted {
             Ok(s) => s,
             Err(SubmitError::ShuttingDown) => return self.hand_back(&message).await,
@@ -337,10 +324,7 @@ impl Worker {
         if external && !work.replay {
             inner.controllers.serve(&session, &log);
         }
-        if formation {
-            let client = inner.conn.client.clone();
-            super::operator::serve(client, inner.store.clone(), session.clone(), log.clone());
-        }
+        super::operator::serve(inner.conn.client.clone(), inner.store.clone(), &session, &log);
         let started = crate::lifecycle::unix_now_s();
         let store = inner.store.clone();
         blocking(move || store.mark_running(&id, started)).await??;
@@ -607,10 +591,4 @@ async fn publish_run(
     }
     conn.js.publish_with_headers(subject.to_string(), headers, body.into()).await?.await?;
     Ok(())
-}
-
-async fn blocking<T: Send + 'static>(
-    f: impl FnOnce() -> T + Send + 'static,
-) -> Result<T, super::BrokerError> {
-    Ok(tokio::task::spawn_blocking(f).await?)
 }

@@ -449,10 +449,6 @@ async fn read_client(
     }
 }
 
-/// The `type`s of the operator's commands (`sim::world::operator`).
-const OPERATOR_TYPES: [&str; 5] =
-    ["recall", "set_node", "append_motion", "add_obstacle", "remove_obstacle"];
-
 /// Whether a client's message is an operator's command (by its `type`).
 fn is_operator_command(text: &str) -> bool {
     #[derive(Deserialize)]
@@ -463,7 +459,7 @@ fn is_operator_command(text: &str) -> bool {
     serde_json::from_str::<Typed<'_>>(text)
         .ok()
         .and_then(|t| t.kind)
-        .is_some_and(|k| OPERATOR_TYPES.contains(&k.as_ref()))
+        .is_some_and(|k| crate::sim::world::OPERATOR_TYPES.contains(&k.as_ref()))
 }
 
 /// Takes an operator's command sent over the stream: its `ack` (step, seq) or `error` (with

@@ -8,6 +8,7 @@ mod parse;
 mod presets;
 mod validate;
 
+pub(crate) use parse::name_the_field;
 pub use parse::parse_scenario;
 pub use presets::{PRESET_NAMES, preset, preset_names};
 pub use validate::{

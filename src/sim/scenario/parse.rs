@@ -33,7 +33,7 @@ fn path_error(path: &serde_path_to_error::Path, inner: &serde_json::Error) -> Sc
 
 /// The path of a "missing field `x`" or "duplicate field `x`" error, which serde raises at the
 /// parent object: the field's own path.
-fn name_the_field(parent: String, message: &str) -> String {
+pub(crate) fn name_the_field(parent: String, message: &str) -> String {
     let field = ["missing field `", "duplicate field `"]
         .iter()
         .find_map(|prefix| message.strip_prefix(prefix))

@@ -7,7 +7,7 @@ mod external;
 mod formation;
 mod metrics;
 mod obstacles;
-mod operator;
+pub mod operator;
 mod prediction;
 mod recovery;
 mod structure;
@@ -17,7 +17,9 @@ pub use events::{Actuator, Event, EventKind};
 pub use external::{CommandRecord, Detection, LeaderObservation, Observation, VehicleObservation};
 pub use metrics::{CONVERGED_ANGLE_RAD, CONVERGED_RANGE_M, RateFit, fit_decay_rate};
 pub use obstacles::{Closest, Cuboid, Cylinder, Obstacle, Sonar, Sphere};
-pub use operator::{MAX_OPERATOR_COMMANDS, OperatorCommand, OperatorRecord, parse_operator};
+pub use operator::{
+    MAX_OPERATOR_COMMANDS, OPERATOR_TYPES, OperatorCommand, OperatorRecord, parse_operator,
+};
 pub use structure::{MotionSegment, Structure, VirtualStructure, spherical};
 pub use summary::{FinalState, FormationSummary, LinkSummary, Summary, VehicleSummary};
 
@@ -552,7 +554,7 @@ impl World {
             ));
         }
         operator::check(&command, n, run.n_obstacles())?;
-        if matches!(command, OperatorCommand::AppendMotion { .. })
+        if matches!(command, OperatorCommand::AppendMotion(_))
             && run.structure_mut().n_segments() >= crate::sim::scenario::MAX_MOTION_SEGMENTS
         {
             return Err(ScenarioError::single(
@@ -564,8 +566,8 @@ impl World {
             ));
         }
         let obstacle = match &command {
-            OperatorCommand::AddObstacle { obstacle } => {
-                let k = run.reserve_obstacle(obstacle.clone());
+            OperatorCommand::AddObstacle(add) => {
+                let k = run.reserve_obstacle(add.obstacle.clone());
                 if let Some(m) = self.metrics.as_mut() {
                     m.add_obstacle();
                 }
@@ -606,15 +608,15 @@ impl World {
         while let Some(record) = self.operator.take_due(step) {
             let Controller::Formation(run) = &mut self.controller else { break };
             match &record.command {
-                OperatorCommand::Recall { vehicle } => {
-                    let eta = &self.frame.vehicles[*vehicle].state.eta;
+                OperatorCommand::Recall(r) => {
+                    let eta = &self.frame.vehicles[r.vehicle].state.eta;
                     let p = Vector3::new(eta[0], eta[1], eta[2]);
-                    run.recall(*vehicle, &p, eta[5], t_s);
+                    run.recall(r.vehicle, &p, eta[5], t_s);
                 }
-                OperatorCommand::SetNode { vehicle, offset_m } => {
-                    run.structure_mut().set_offset(*vehicle, Vector3::from(*offset_m));
+                OperatorCommand::SetNode(n) => {
+                    run.structure_mut().set_offset(n.vehicle, Vector3::from(n.offset_m));
                 }
-                OperatorCommand::AppendMotion { .. } => {
+                OperatorCommand::AppendMotion(_) => {
                     if let Some(segment) = record.command.segment(t_s) {
                         run.structure_mut().replace_from(t_s, &segment);
                         if let Some(m) = self.metrics.as_mut() {
@@ -622,12 +624,12 @@ impl World {
                         }
                     }
                 }
-                OperatorCommand::AddObstacle { .. } => {
+                OperatorCommand::AddObstacle(_) => {
                     if let Some(k) = record.obstacle {
                         run.show_obstacle(k);
                     }
                 }
-                OperatorCommand::RemoveObstacle { obstacle } => run.remove_obstacle(*obstacle),
+                OperatorCommand::RemoveObstacle(r) => run.remove_obstacle(r.obstacle),
             }
             self.events.push(Event {
                 step,

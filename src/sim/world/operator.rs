@@ -17,7 +17,7 @@
 use super::obstacles::Obstacle;
 use super::structure::MotionSegment;
 use crate::sim::control::format_path;
-use crate::sim::scenario::{FieldError, ScenarioError, obstacle_errors};
+use crate::sim::scenario::{FieldError, ScenarioError, name_the_field, obstacle_errors};
 use serde::{Deserialize, Serialize};
 
 /// Most operator commands one run takes (each is kept with the run).
@@ -25,73 +25,107 @@ pub const MAX_OPERATOR_COMMANDS: usize = 1000;
 
 /// One operator command, as a client sends it (`type` names it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+#[serde(tag = "type", rename_all = "snake_case")]
 pub enum OperatorCommand {
-    /// Bring vehicle `vehicle` to the surface (the others carry on).
-    Recall {
-        /// Vehicle index, from 0.
-        vehicle: usize,
-    },
-    /// Move vehicle `vehicle`'s node to `offset_m` from the structure's reference point (the
-    /// centroid of `structure.leaders_m`), in the frame `leaders_m` are given in [m].
-    SetNode {
-        /// Vehicle index, from 0.
-        vehicle: usize,
-        /// The node's new offset [m].
-        offset_m: [f64; 3],
-    },
+    /// Bring a vehicle to the surface (the others carry on).
+    Recall(Recall),
+    /// Move a vehicle's node.
+    SetNode(SetNode),
     /// Fly a new motion segment from the command's step on (replacing the plan from there).
-    AppendMotion {
-        /// Speed u_ld [m/s] > 0.
-        speed_mps: f64,
-        /// Flight-path pitch θ_ld [deg], |θ| < 90; absent: 0.
-        #[serde(default)]
-        pitch_deg: f64,
-        /// Course at the segment's start [deg]; absent: the course the plan has then.
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        yaw_deg: Option<f64>,
-        /// Yaw rate [deg/s]; absent: 0 (a straight line).
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        yaw_rate_dps: Option<f64>,
-    },
-    /// Add an obstacle (as an entry of the scenario's `obstacles`).
-    AddObstacle {
-        /// The shape.
-        obstacle: Obstacle,
-    },
-    /// Remove obstacle `obstacle` (an index: the scenario's first, then the added ones).
-    RemoveObstacle {
-        /// Obstacle index.
-        obstacle: usize,
-    },
+    AppendMotion(AppendMotion),
+    /// Add an obstacle.
+    AddObstacle(AddObstacle),
+    /// Remove an obstacle.
+    RemoveObstacle(RemoveObstacle),
 }
+
+/// `recall`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Recall {
+    /// Vehicle index, from 0.
+    pub vehicle: usize,
+}
+
+/// `set_node`: vehicle `vehicle`'s node moves to `offset_m` from the structure's reference
+/// point (the centroid of `structure.leaders_m`), in the frame `leaders_m` are given in [m].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SetNode {
+    /// Vehicle index, from 0.
+    pub vehicle: usize,
+    /// The node's new offset [m].
+    pub offset_m: [f64; 3],
+}
+
+/// `append_motion`: the fields of a `structure.motion` entry but `from_s` (the segment starts
+/// at the command's step).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AppendMotion {
+    /// Speed u_ld [m/s] > 0.
+    pub speed_mps: f64,
+    /// Flight-path pitch θ_ld [deg], |θ| < 90; absent: 0.
+    #[serde(default)]
+    pub pitch_deg: f64,
+    /// Course at the segment's start [deg]; absent: the course the plan has then.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yaw_deg: Option<f64>,
+    /// Yaw rate [deg/s]; absent: 0 (a straight line).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yaw_rate_dps: Option<f64>,
+}
+
+/// `add_obstacle`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AddObstacle {
+    /// The shape, as an entry of the scenario's `obstacles`.
+    pub obstacle: Obstacle,
+}
+
+/// `remove_obstacle`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RemoveObstacle {
+    /// Obstacle index: the scenario's first, then the added ones.
+    pub obstacle: usize,
+}
+
+/// The commands' `type`s.
+pub const OPERATOR_TYPES: [&str; 5] =
+    ["recall", "set_node", "append_motion", "add_obstacle", "remove_obstacle"];
 
 impl OperatorCommand {
     /// The command's `type`.
     pub fn kind(&self) -> &'static str {
         match self {
-            Self::Recall { .. } => "recall",
-            Self::SetNode { .. } => "set_node",
-            Self::AppendMotion { .. } => "append_motion",
-            Self::AddObstacle { .. } => "add_obstacle",
-            Self::RemoveObstacle { .. } => "remove_obstacle",
+            Self::Recall(_) => "recall",
+            Self::SetNode(_) => "set_node",
+            Self::AppendMotion(_) => "append_motion",
+            Self::AddObstacle(_) => "add_obstacle",
+            Self::RemoveObstacle(_) => "remove_obstacle",
         }
     }
 
     /// The vehicle it is about (0 for the formation as a whole, as events file them).
     pub fn vehicle(&self) -> usize {
         match self {
-            Self::Recall { vehicle } | Self::SetNode { vehicle, .. } => *vehicle,
+            Self::Recall(Recall { vehicle }) | Self::SetNode(SetNode { vehicle, .. }) => *vehicle,
             _ => 0,
         }
     }
 
     /// The motion segment of an `append_motion` starting at `from_s`.
     pub(super) fn segment(&self, from_s: f64) -> Option<MotionSegment> {
-        match *self {
-            Self::AppendMotion { speed_mps, pitch_deg, yaw_deg, yaw_rate_dps } => {
-                Some(MotionSegment { from_s, speed_mps, pitch_deg, yaw_deg, yaw_rate_dps })
-            }
+        match self {
+            Self::AppendMotion(m) => Some(MotionSegment {
+                from_s,
+                speed_mps: m.speed_mps,
+                pitch_deg: m.pitch_deg,
+                yaw_deg: m.yaw_deg,
+                yaw_rate_dps: m.yaw_rate_dps,
+            }),
             _ => None,
         }
     }
@@ -187,34 +221,38 @@ pub fn parse_operator(json: &str) -> Result<(OperatorCommand, Option<f64>), Scen
             None => return Err(ScenarioError::single("at_s", "expected a number of seconds")),
         },
     };
-    if !object.contains_key("type") {
-        return Err(ScenarioError::single(
-            "type",
-            "missing: one of recall, set_node, append_motion, add_obstacle, remove_obstacle",
-        ));
+    let kind = match object.remove("type") {
+        Some(serde_json::Value::String(k)) => k,
+        _ => {
+            return Err(ScenarioError::single(
+                "type",
+                format!("missing or not a string: one of {}", OPERATOR_TYPES.join(", ")),
+            ));
+        }
+    };
+    // Each command's fields are read on their own, so that an error names its field's path
+    // (an internally tagged enum would lose it).
+    fn fields<T: serde::de::DeserializeOwned>(v: serde_json::Value) -> Result<T, ScenarioError> {
+        serde_path_to_error::deserialize(v).map_err(|e| {
+            let message = e.inner().to_string();
+            ScenarioError::single(name_the_field(format_path(e.path()), &message), message)
+        })
     }
-    let command: OperatorCommand = serde_path_to_error::deserialize(value).map_err(|e| {
-        let message = e.inner().to_string();
-        ScenarioError::single(field_path(format_path(e.path()), &message), message)
-    })?;
+    let rest = value;
+    let command = match kind.as_str() {
+        "recall" => OperatorCommand::Recall(fields(rest)?),
+        "set_node" => OperatorCommand::SetNode(fields(rest)?),
+        "append_motion" => OperatorCommand::AppendMotion(fields(rest)?),
+        "add_obstacle" => OperatorCommand::AddObstacle(fields(rest)?),
+        "remove_obstacle" => OperatorCommand::RemoveObstacle(fields(rest)?),
+        other => {
+            return Err(ScenarioError::single(
+                "type",
+                format!("unknown command `{other}`: one of {}", OPERATOR_TYPES.join(", ")),
+            ));
+        }
+    };
     Ok((command, at_s))
-}
-
-/// The path of a serde error: a missing field's own (serde raises it at the parent object),
-/// `type` for an unknown command.
-fn field_path(parent: String, message: &str) -> String {
-    if parent == "(root)" && message.starts_with("unknown variant") {
-        return "type".into();
-    }
-    let field = ["missing field `", "duplicate field `"]
-        .iter()
-        .find_map(|prefix| message.strip_prefix(prefix))
-        .and_then(|rest| rest.split('`').next());
-    match field {
-        Some(f) if parent == "(root)" => f.to_string(),
-        Some(f) => format!("{parent}.{f}"),
-        None => parent,
-    }
 }
 
 /// The checks that need no state: indices in range, numbers finite and within bounds.
@@ -232,14 +270,19 @@ pub(super) fn check(
         }
     };
     match command {
-        OperatorCommand::Recall { vehicle: i } => vehicle(&mut err, *i),
-        OperatorCommand::SetNode { vehicle: i, offset_m } => {
+        OperatorCommand::Recall(Recall { vehicle: i }) => vehicle(&mut err, *i),
+        OperatorCommand::SetNode(SetNode { vehicle: i, offset_m }) => {
             vehicle(&mut err, *i);
             if !offset_m.iter().all(|x| x.is_finite()) {
                 err("offset_m", "expected 3 finite numbers".into());
             }
         }
-        OperatorCommand::AppendMotion { speed_mps, pitch_deg, yaw_deg, yaw_rate_dps } => {
+        OperatorCommand::AppendMotion(AppendMotion {
+            speed_mps,
+            pitch_deg,
+            yaw_deg,
+            yaw_rate_dps,
+        }) => {
             if !(speed_mps.is_finite() && *speed_mps > 0.0) {
                 err("speed_mps", format!("expected a finite number > 0, got {speed_mps}"));
             }
@@ -252,7 +295,7 @@ pub(super) fn check(
                 }
             }
         }
-        OperatorCommand::AddObstacle { obstacle } => {
+        OperatorCommand::AddObstacle(AddObstacle { obstacle }) => {
             if n_obstacles >= crate::sim::scenario::MAX_OBSTACLES {
                 err(
                     "obstacle",
@@ -264,7 +307,7 @@ pub(super) fn check(
             }
             errors.extend(obstacle_errors("obstacle", obstacle));
         }
-        OperatorCommand::RemoveObstacle { obstacle } => {
+        OperatorCommand::RemoveObstacle(RemoveObstacle { obstacle }) => {
             if *obstacle >= n_obstacles {
                 err("obstacle", format!("no obstacle {obstacle}: the run has {n_obstacles}"));
             }
@@ -280,7 +323,7 @@ mod tests {
     #[test]
     fn commands_parse_with_their_time_and_errors_name_their_paths() {
         let (c, at) = parse_operator(r#"{"type": "recall", "vehicle": 2, "at_s": 30}"#).unwrap();
-        assert_eq!((c, at), (OperatorCommand::Recall { vehicle: 2 }, Some(30.0)));
+        assert_eq!((c, at), (OperatorCommand::Recall(Recall { vehicle: 2 }), Some(30.0)));
         let (c, _) = parse_operator(
             r#"{"type": "add_obstacle", "obstacle": {"sphere": {"center_m": [1, 2, 3], "radius_m": 4}}}"#,
         )
@@ -306,26 +349,27 @@ mod tests {
         let paths = |c: &OperatorCommand| {
             check(c, 4, 2).err().map(|e| e.errors.into_iter().map(|f| f.path).collect::<Vec<_>>())
         };
-        assert_eq!(paths(&OperatorCommand::Recall { vehicle: 4 }), Some(vec!["vehicle".into()]));
-        assert_eq!(paths(&OperatorCommand::Recall { vehicle: 3 }), None);
-        let bad_motion = OperatorCommand::AppendMotion {
+        let recall = |vehicle| OperatorCommand::Recall(Recall { vehicle });
+        assert_eq!(paths(&recall(4)), Some(vec!["vehicle".into()]));
+        assert_eq!(paths(&recall(3)), None);
+        let bad_motion = OperatorCommand::AppendMotion(AppendMotion {
             speed_mps: 0.0,
             pitch_deg: 95.0,
             yaw_deg: Some(f64::NAN),
             yaw_rate_dps: None,
-        };
+        });
         assert_eq!(
             paths(&bad_motion),
             Some(vec!["speed_mps".into(), "pitch_deg".into(), "yaw_deg".into()])
         );
         assert_eq!(
-            paths(&OperatorCommand::RemoveObstacle { obstacle: 2 }),
+            paths(&OperatorCommand::RemoveObstacle(RemoveObstacle { obstacle: 2 })),
             Some(vec!["obstacle".into()])
         );
         let sphere =
             serde_json::from_str(r#"{"sphere": {"center_m": [0, 0, 0], "radius_m": -1}}"#).unwrap();
         assert_eq!(
-            paths(&OperatorCommand::AddObstacle { obstacle: sphere }),
+            paths(&OperatorCommand::AddObstacle(AddObstacle { obstacle: sphere })),
             Some(vec!["obstacle.sphere.radius_m".into()])
         );
     }
