@@ -177,6 +177,34 @@ async fn commands_over_rest_and_the_socket_shape_the_run_and_a_rerun_repeats_it(
             && ((b[1] - a[1]) - 20.0 * 0.5f64.sqrt()).abs() < 1e-3,
         "{a:?} → {b:?}"
     );
+    // The obstacle is in the water from 100 s: every clearance is `inf` before, a distance after.
+    let (header, all) = rows(&csv);
+    let [t, c, v, z] = ["t_s", "clearance_m", "vehicle", "z_m"]
+        .map(|n| header.iter().position(|h| h == n).unwrap());
+    let time = |r: &Vec<String>| r[t].parse::<f64>().unwrap();
+    assert!(all.iter().filter(|r| time(r) < 100.0 - 1e-9).all(|r| r[c] == "inf"));
+    assert!(
+        all.iter()
+            .filter(|r| time(r) >= 100.0 - 1e-9)
+            .all(|r| r[c].parse::<f64>().unwrap().is_finite())
+    );
+    // Recalled at 120 s, vehicle 2 climbs from its 27 m node to the surface; the plain run's stays deep.
+    let depth = |csv: &str, at: f64| {
+        let (_, rs) = rows(csv);
+        rs.iter().find(|r| r[v] == "2" && (time(r) - at).abs() < 1e-6).unwrap()[z]
+            .parse::<f64>()
+            .unwrap()
+    };
+    assert!(
+        (depth(&csv, 119.9) - depth(&plain, 119.9)).abs() < 1.0,
+        "the same dive until the recall"
+    );
+    assert!(
+        depth(&csv, 240.0) <= 0.5 && depth(&plain, 240.0) > 20.0,
+        "{} vs {}",
+        depth(&csv, 240.0),
+        depth(&plain, 240.0)
+    );
     // Vehicle 2 surfaced after its recall.
     let s: Value = served.get(&format!("/api/v1/sessions/{id}")).await.json().await.unwrap();
     let v2 = &s["summary"]["vehicles"][2]["formation"];
