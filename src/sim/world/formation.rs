@@ -133,16 +133,14 @@ impl FormationRun {
     /// to the surface as `trapped.policy: surface` does (a vehicle recalled already, or
     /// recalled by that policy, goes on as it was). A re-plan in progress is dropped.
     pub(super) fn recall(&mut self, i: usize, p_m: &Vector3<f64>, psi_rad: f64, t_s: f64) {
-        let known: Vec<Vector3<f64>> = (0..self.obstacles.len())
-            .filter(|&k| self.vehicles[i].detected_mask & self.present & (1u64 << k) != 0)
-            .map(|k| self.obstacles[k].closest(p_m).point)
-            .collect();
         let vc = &mut self.vehicles[i];
         if vc.recall.is_some() {
             return;
         }
+        let nearest = nearest_known(&self.obstacles, vc.detected_mask, p_m);
         vc.replan = None;
-        vc.recall = Some(Box::new(Recall::new(p_m, psi_rad, &known, self.dt_s)));
+        let recall = Recall::new(p_m, psi_rad, nearest.as_ref().map(|(_, q)| q), self.dt_s);
+        vc.recall = Some(Box::new(recall));
         vc.recalled_at_s = Some(t_s);
     }
 
@@ -439,16 +437,14 @@ impl FormationRun {
                     match rule.policy {
                         TrappedPolicy::Coast => {}
                         TrappedPolicy::Surface => {
-                            let recall = Recall::new(&p, state.eta[5], &self.points, self.dt_s);
-                            vc.recall = Some(Box::new(recall));
+                            let nearest = nearest_known(&self.obstacles, vc.detected_mask, &p);
+                            let q = nearest.as_ref().map(|(_, q)| q);
+                            vc.recall = Some(Box::new(Recall::new(&p, state.eta[5], q, self.dt_s)));
                         }
                         TrappedPolicy::Replan => {
                             // Around the nearest obstacle it knows, once it has backed off.
-                            let nearest = (0..self.obstacles.len())
-                                .filter(|k| vc.detected_mask & (1u64 << k) != 0)
-                                .min_by(|a, b| self.clearances[*a].total_cmp(&self.clearances[*b]));
-                            if let Some(k) = nearest {
-                                let q = self.obstacles[k].closest(&p).point;
+                            let nearest = nearest_known(&self.obstacles, vc.detected_mask, &p);
+                            if let Some((k, q)) = nearest {
                                 let node = self.structure.leader(i, t_s);
                                 let motion = (node.u, self.spec.gains.c_m);
                                 let r = Replan::new(k, &p, state.eta[5], &q, motion, self.dt_s);
@@ -592,6 +588,19 @@ impl FormationRun {
             rudder_rad: finite(delta[1]),
         }
     }
+}
+
+/// The obstacle of `known` (a sonar memory Ω_i) nearest to `p_m`: its index and closest point.
+fn nearest_known(
+    obstacles: &[Obstacle],
+    known: u64,
+    p_m: &Vector3<f64>,
+) -> Option<(usize, Vector3<f64>)> {
+    (0..obstacles.len())
+        .filter(|k| known & (1u64 << k) != 0)
+        .map(|k| (k, obstacles[k].closest(p_m)))
+        .min_by(|(_, a), (_, b)| a.clearance_m.total_cmp(&b.clearance_m))
+        .map(|(k, c)| (k, c.point))
 }
 
 fn frame_of(

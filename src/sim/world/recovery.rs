@@ -34,16 +34,15 @@ pub(super) struct Recall {
 }
 
 impl Recall {
-    /// The recall of a vehicle at `p_m` heading `psi_rad`, trapped by the obstacles whose
-    /// closest points are `known_m` (empty: it keeps its heading).
+    /// The recall of a vehicle at `p_m` heading `psi_rad`, away from `nearest_m`, the closest
+    /// point of the nearest obstacle it knows (`None`: it keeps its heading).
     pub(super) fn new(
         p_m: &Vector3<f64>,
         psi_rad: f64,
-        known_m: &[Vector3<f64>],
+        nearest_m: Option<&Vector3<f64>>,
         dt_s: f64,
     ) -> Self {
-        let nearest = known_m.iter().min_by(|a, b| (*a - p_m).norm().total_cmp(&(*b - p_m).norm()));
-        Self::away(p_m, psi_rad, nearest.unwrap_or(p_m), RECALL_SPEED_MPS, dt_s)
+        Self::away(p_m, psi_rad, nearest_m.unwrap_or(p_m), RECALL_SPEED_MPS, dt_s)
     }
 
     /// The autopilot turned away from `q_m` (horizontally; on `psi_rad` if `q_m` is straight
