@@ -245,3 +245,27 @@ fn a_sweep_of_the_channel_counts_the_packets() {
         }
     }
 }
+
+/// A sweep varies a mode by its names (`values` of strings): `control.leader_prediction` over
+/// a link with 1 s latency. The CSV shows each variant's name; predicting with the motion plan
+/// takes the trailing error of `none` (u_ld (L + T/2) ≈ 3.1 m) to millimetres.
+#[test]
+fn a_sweep_varies_the_prediction_mode_by_name() {
+    let link = json!({"period_s": 0.1, "latency_s": 1.0});
+    let base = scenario(link, json!({"seed": 3}), 1, 300.0, &no_edit);
+    let sweep = json!({"base": base, "vary": [
+        {"path": "control.leader_prediction", "values": ["none", "motion_plan", "extrapolate"]}]});
+    let dir = std::env::temp_dir().join(format!("shoal-mode-sweep-{}", std::process::id()));
+    let text = common::cli_sweep_csv(&sweep, &dir);
+    std::fs::remove_dir_all(&dir).ok();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[1], "control.leader_prediction");
+    let worst = header.iter().position(|h| *h == "max_abs_final_range_error_m").unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let modes: Vec<&str> = rows.iter().map(|r| r[1]).collect();
+    assert_eq!(modes, ["none", "motion_plan", "extrapolate"]);
+    let error: Vec<f64> = rows.iter().map(|r| r[worst].parse().unwrap()).collect();
+    eprintln!("final range error by prediction mode at L = 1 s: {error:?}");
+    assert!(error[0] > 2.5 && error[1] < 0.3 && error[2] < 0.3, "{error:?}");
+}

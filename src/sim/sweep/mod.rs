@@ -78,11 +78,12 @@ fn yes() -> bool {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Axis {
-    /// JSON path of a numeric field of the base scenario.
+    /// JSON path of a numeric field of the base scenario (or, with `values` of strings, of a
+    /// string-valued one such as `control.leader_prediction`).
     pub path: String,
-    /// Grid values.
+    /// Grid values: numbers, or strings (a mode's names).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub values: Option<Vec<f64>>,
+    pub values: Option<GridValues>,
     /// Uniform draws in [lo, hi].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub uniform: Option<[f64; 2]>,
@@ -92,6 +93,17 @@ pub struct Axis {
     /// Add the value to the base value instead of replacing it.
     #[serde(default)]
     pub offset: bool,
+}
+
+/// A grid axis's values.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum GridValues {
+    /// Numbers, set as they are.
+    Numbers(Vec<f64>),
+    /// Strings (the names of a mode); the axis's column holds the value's index in the list,
+    /// and the CSV the string.
+    Labels(Vec<String>),
 }
 
 /// Parameters of a normal draw.
@@ -108,6 +120,8 @@ pub struct NormalSpec {
 #[derive(Debug, Clone, PartialEq)]
 enum Draw {
     Grid(Vec<f64>),
+    /// Strings, as [`GridValues::Labels`].
+    Labels(Vec<String>),
     Uniform(f64, f64),
     Normal(f64, f64),
 }
@@ -228,6 +242,7 @@ impl Sweep {
             .iter()
             .filter_map(|a| match &a.draw {
                 Draw::Grid(v) => Some(v.len() as u64),
+                Draw::Labels(v) => Some(v.len() as u64),
                 _ => None,
             })
             .collect();
@@ -248,7 +263,7 @@ impl Sweep {
         let mut columns = Vec::new();
         for a in &axes {
             match a.draw {
-                Draw::Grid(_) => columns.push(a.path.clone()),
+                Draw::Grid(_) | Draw::Labels(_) => columns.push(a.path.clone()),
                 _ => columns.extend(a.targets.iter().map(|(p, _)| p.to_string())),
             }
         }
@@ -275,6 +290,27 @@ impl Sweep {
         // Variant 0 stands for the rest: a path into the wrong kind of field (a name, say)
         // shows here. Draws that leave the valid range later make `invalid` rows, not errors.
         sweep.scenario(0, limits).map_err(|e| prefixed("variant 0", e))?;
+        // Each string of a string axis must be a value its field takes (a mode's name): a
+        // misspelt one would otherwise fail every variant that holds it.
+        for (i, a) in sweep.axes.iter().enumerate() {
+            let Draw::Labels(labels) = &a.draw else { continue };
+            for (j, label) in labels.iter().enumerate() {
+                let mut document = sweep.base.clone();
+                for (p, _) in &a.targets {
+                    p.set(&mut document, Value::String(label.clone()));
+                }
+                scenario_of(&document, limits).map_err(|e| ScenarioError {
+                    errors: e
+                        .errors
+                        .into_iter()
+                        .map(|f| {
+                            let path = format!("vary[{i}].values[{j}]");
+                            FieldError::new(path, format!("`{label}`: {}: {}", f.path, f.message))
+                        })
+                        .collect(),
+                })?;
+            }
+        }
         Ok(sweep)
     }
 
@@ -357,12 +393,22 @@ impl Sweep {
                         p.set(&mut document, number(if a.offset { base + x } else { x }));
                     }
                 }
+                Draw::Labels(v) => {
+                    let j = coords[grid_axis] as usize;
+                    grid_axis += 1;
+                    values.push(j as f64);
+                    for (p, _) in &a.targets {
+                        p.set(&mut document, Value::String(v[j].clone()));
+                    }
+                }
                 draw => {
                     for (p, base) in &a.targets {
                         let x = match *draw {
                             Draw::Uniform(lo, hi) => lo + (hi - lo) * unit(&mut rng),
                             Draw::Normal(mean, std) => mean + std * standard_normal(&mut rng),
-                            Draw::Grid(_) => unreachable!("grid axes are handled above"),
+                            Draw::Grid(_) | Draw::Labels(_) => {
+                                unreachable!("grid axes are handled above")
+                            }
                         };
                         values.push(x);
                         p.set(&mut document, number(if a.offset { base + x } else { x }));
@@ -385,12 +431,29 @@ impl Sweep {
     }
 
     /// The grid values of grid point `g`, one per grid axis (the grid part of the columns).
+    /// A string axis's value is its index in `values`.
     pub fn grid_values(&self, g: u64) -> Vec<f64> {
-        let grids = self.axes.iter().filter_map(|a| match &a.draw {
-            Draw::Grid(v) => Some(v),
-            _ => None,
-        });
-        grids.zip(self.grid_coords(g)).map(|(v, c)| v[c as usize]).collect()
+        let grids = self.axes.iter().filter(|a| matches!(a.draw, Draw::Grid(_) | Draw::Labels(_)));
+        grids
+            .zip(self.grid_coords(g))
+            .map(|(a, c)| match &a.draw {
+                Draw::Grid(v) => v[c as usize],
+                _ => c as f64,
+            })
+            .collect()
+    }
+
+    /// Per column, the strings of a string axis (`None`: a number column).
+    pub fn column_labels(&self) -> Vec<Option<&[String]>> {
+        let mut out = Vec::with_capacity(self.columns.len());
+        for a in &self.axes {
+            match &a.draw {
+                Draw::Labels(v) => out.push(Some(v.as_slice())),
+                Draw::Grid(_) => out.push(None),
+                _ => out.extend(a.targets.iter().map(|_| None)),
+            }
+        }
+        out
     }
 
     /// Grid point `g`'s index along each grid axis, the first axis varying slowest.
@@ -409,7 +472,7 @@ impl Sweep {
         let mut out = Vec::with_capacity(self.columns.len());
         for a in &self.axes {
             match a.draw {
-                Draw::Grid(_) => out.push(true),
+                Draw::Grid(_) | Draw::Labels(_) => out.push(true),
                 _ => out.extend(std::iter::repeat_n(false, a.targets.len())),
             }
         }
@@ -448,7 +511,16 @@ fn plan_axis(axis: &Axis, base: &Value) -> Result<PlannedAxis, (String, String)>
     let err = |field: &str, m: String| (field.to_string(), m);
     let finite = |xs: &[f64]| xs.iter().all(|x| x.is_finite());
     let draw = match (&axis.values, axis.uniform, axis.normal) {
-        (Some(v), None, None) => {
+        (Some(GridValues::Labels(v)), None, None) => {
+            if v.is_empty() {
+                return Err(err(".values", "must hold at least one value".into()));
+            }
+            if axis.offset {
+                return Err(err(".offset", "strings cannot be offset".into()));
+            }
+            Draw::Labels(v.clone())
+        }
+        (Some(GridValues::Numbers(v)), None, None) => {
             if v.is_empty() {
                 return Err(err(".values", "must hold at least one value".into()));
             }
@@ -480,6 +552,15 @@ fn plan_axis(axis: &Axis, base: &Value) -> Result<PlannedAxis, (String, String)>
     let concrete = path.expand(base).map_err(|m| err(".path", m))?;
     let mut targets = Vec::with_capacity(concrete.len());
     for p in concrete {
+        if matches!(draw, Draw::Labels(_)) {
+            match p.get(base) {
+                None | Some(Value::Null | Value::String(_)) => targets.push((p, 0.0)),
+                Some(other) => {
+                    return Err(err(".path", format!("{p} is {}, not a string", kind_of(other))));
+                }
+            }
+            continue;
+        }
         let base_value = match p.get(base) {
             Some(Value::Number(n)) => n.as_f64().unwrap_or(0.0),
             None | Some(Value::Null) if !axis.offset => 0.0,

@@ -290,9 +290,12 @@ impl Sweep {
     /// One CSV line (with its newline) for `row`; empty cells where a metric is `None`.
     pub fn csv_row(&self, row: &VariantOutcome) -> String {
         let mut s = row.variant.to_string();
-        for v in &row.values {
+        for (v, labels) in row.values.iter().zip(self.column_labels()) {
             s.push(',');
-            s.push_str(&v.to_string());
+            match labels.and_then(|l| l.get(*v as usize)) {
+                Some(label) => s.push_str(&csv_field(label)),
+                None => s.push_str(&v.to_string()),
+            }
         }
         s.push(',');
         s.push_str(row.status.as_str());

@@ -296,3 +296,32 @@ fn aggregates_match_a_hand_count() {
     let b = &agg.metrics[1];
     assert_eq!((b.n, b.mean, b.median, b.std), (2, Some(20.0), Some(20.0), Some(200f64.sqrt())));
 }
+
+#[test]
+fn a_string_axis_sets_names_and_refuses_what_its_field_does_not_take() {
+    let s = sweep(json!({
+        "base": short_paper(),
+        "vary": [
+            {"path": "control.leader_prediction", "values": ["none", "extrapolate"]},
+            {"path": "control.gains.k_R", "values": [1.0, 2.0]}
+        ]
+    }))
+    .unwrap();
+    assert_eq!(s.total(), 4);
+    let v = s.variant(2);
+    assert_eq!(v.document["control"]["leader_prediction"], "extrapolate");
+    assert_eq!(v.values, [1.0, 1.0], "the column holds the name's index");
+    assert_eq!(s.grid_values(2), [1.0, 1.0]);
+    let row = s.run_variant(2, &Limits::default());
+    assert!(s.csv_row(&row).starts_with("2,extrapolate,1,completed,"), "{}", s.csv_row(&row));
+    let refused = |axis: Value| {
+        error_paths(sweep(json!({"base": short_paper(), "vary": [axis]})).unwrap_err())
+    };
+    let e = refused(json!({"path": "control.leader_prediction", "values": ["none", "psychic"]}));
+    assert!(e[0].starts_with("vary[0].values[1]: `psychic`: control.leader_prediction"), "{e:?}");
+    let e = refused(json!({"path": "control.gains.k_R", "values": ["high"]}));
+    assert!(e[0].starts_with("vary[0].path: control.gains.k_R is a number, not a string"), "{e:?}");
+    let e =
+        refused(json!({"path": "control.leader_prediction", "values": ["none"], "offset": true}));
+    assert!(e[0].starts_with("vary[0].offset"), "{e:?}");
+}
