@@ -4,10 +4,10 @@
 //! after another worker was lost, or for a rerun — replays every command the store keeps for
 //! it, so the run is the one the commands made.
 //!
-//! Request `shoal.operator.<session>` (body [`OperatorRequest`]), answered by the worker
-//! running the session with [`OperatorAnswer`]. No responder: no worker holds the session yet
+//! Request `shoal.operator.<session>` (body `OperatorRequest`), answered by the worker
+//! running the session with `OperatorAnswer`. No responder: no worker holds the session yet
 //! (it is queued, or moving to another worker); the API node asks again every
-//! [`RETRY_EVERY`] for up to [`NO_WORKER_WAIT`], then refuses the command as busy.
+//! `RETRY_EVERY` for up to `NO_WORKER_WAIT`, then refuses the command as busy.
 
 use crate::engine::{FrameLog, OperateError, Session, operate_on};
 use crate::sim::control::Control;
