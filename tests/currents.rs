@@ -173,3 +173,31 @@ fn the_current_sweep_converges_wherever_the_opening_manoeuvre_survives() {
     assert_eq!(completed + failed, 48);
     assert!(completed >= 40, "only {completed} of 48 completed");
 }
+
+/// An external controller in a current sees its velocity through the water beside the one
+/// over ground (a DVL's water track and bottom lock): at the start the document's initial
+/// velocity exactly, and v_ground − v_water = R_nbᵀ v_c; in still water the field is absent.
+#[test]
+fn an_external_controller_sees_the_velocity_through_the_water() {
+    let mut doc = serde_json::to_value(preset("remus-turn").unwrap()).unwrap();
+    doc["duration_s"] = json!(5.0);
+    doc["control"] = json!({"kind": "external", "level": "actuators", "period_s": 0.1});
+    let still = World::new(
+        &scenario_from_json(&doc.to_string(), &Limits::default()).unwrap(),
+        &Limits::default(),
+    )
+    .unwrap();
+    assert!(still.observation().vehicles.iter().all(|v| v.velocity_water_mps.is_none()));
+    doc["disturbances"] = json!({"seed": 1, "current": {"speed_mps": 0.3, "direction_deg": 70.0}});
+    let s = scenario_from_json(&doc.to_string(), &Limits::default()).unwrap();
+    let world = World::new(&s, &Limits::default()).unwrap();
+    let v_c = nalgebra::Vector3::from(world.current_mps().unwrap());
+    for (i, v) in world.observation().vehicles.iter().enumerate() {
+        let water = v.velocity_water_mps.expect("in a current");
+        assert_eq!(water, s.vehicles[i].initial.velocity_mps);
+        let [phi, theta, psi] = v.attitude_rad;
+        let r_nb = nalgebra::Rotation3::from_euler_angles(phi, theta, psi);
+        let d = nalgebra::Vector3::from(v.velocity_mps) - nalgebra::Vector3::from(water);
+        assert!((d - r_nb.transpose() * v_c).norm() < 1e-12, "{d:?}");
+    }
+}

@@ -75,6 +75,8 @@ struct VehicleObservation {
     position_m: [f64; 3],
     attitude_rad: [f64; 3],
     velocity_mps: [f64; 3],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    velocity_water_mps: Option<[f64; 3]>,
     rates_radps: [f64; 3],
     leader: Option<Leader>,
     detections: Vec<Detection>,
@@ -104,6 +106,7 @@ pub fn observation_json(obs: &Observation) -> String {
             position_m: v.position_m,
             attitude_rad: v.attitude_rad,
             velocity_mps: v.velocity_mps,
+            velocity_water_mps: v.velocity_water_mps,
             rates_radps: v.rates_radps,
             leader: v.leader.map(|l| Leader {
                 position_m: l.position_m,

@@ -63,6 +63,9 @@ pub struct VehicleObservation {
     pub attitude_rad: [f64; 3],
     /// (u, v, w) [m/s], body frame, over ground.
     pub velocity_mps: [f64; 3],
+    /// (u_r, v_r, w_r) [m/s], body frame, through the water (a DVL's water track): in a
+    /// current only (`None` in still water, where it is `velocity_mps`).
+    pub velocity_water_mps: Option<[f64; 3]>,
     /// (p, q, r) [rad/s], body frame.
     pub rates_radps: [f64; 3],
     /// The virtual leader; `None` without a structure.
@@ -355,6 +358,7 @@ impl Outside {
             position_m: position.into(),
             attitude_rad: [e[3], e[4], e[5]],
             velocity_mps: [nu[0], nu[1], nu[2]],
+            velocity_water_mps: None,
             rates_radps: [nu[3], nu[4], nu[5]],
             leader,
             detections,

@@ -764,7 +764,15 @@ impl World {
                 .iter()
                 .enumerate()
                 .map(|(i, vf)| {
-                    out.observe(i, &vf.state, t_s, vf.formation.as_ref().map(|f| f.detected_mask))
+                    let mut v = out.observe(
+                        i,
+                        &vf.state,
+                        t_s,
+                        vf.formation.as_ref().map(|f| f.detected_mask),
+                    );
+                    v.velocity_water_mps =
+                        self.water.as_ref().map(|w| [w.nu_r[i][0], w.nu_r[i][1], w.nu_r[i][2]]);
+                    v
                 })
                 .collect(),
             _ => Vec::new(),
