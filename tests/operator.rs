@@ -266,3 +266,39 @@ fn commands_out_of_place_are_refused_with_their_paths() {
     let mut open = world(&preset("remus-turn").unwrap());
     assert_eq!(refuse(&mut open, json!({"type": "recall", "vehicle": 0})), "type");
 }
+
+/// Under outside control with a structure (here the autopilot's schedule) the observer holds
+/// the leaders and the obstacles: `set_node` and `add_obstacle` change what the frames (and an
+/// external controller's observations) show; `recall` is refused, the controller flies the
+/// vehicles.
+#[test]
+fn under_outside_control_the_structure_and_obstacles_take_commands_but_recall_does_not() {
+    let mut doc = serde_json::to_value(paper()).unwrap();
+    doc["duration_s"] = json!(20.0);
+    doc["control"] = json!({"kind": "autopilot", "schedule": [
+        {"from_s": 0, "speed_mps": 1.5, "depth_m": 10, "heading_deg": 0}]});
+    let s = shoal::sim::scenario::scenario_from_json(&doc.to_string(), &Limits::default()).unwrap();
+    let mut w = world(&s);
+    for _ in 0..100 {
+        w.step().unwrap();
+    }
+    let (c, at) = command(json!({"type": "recall", "vehicle": 0}));
+    assert_eq!(w.schedule_operator(c, at).unwrap_err().errors[0].path, "type");
+    let before = w.frame().vehicles[2].formation.unwrap().leader_m;
+    let (c, at) = command(json!({"type": "set_node", "vehicle": 2, "offset_m": [0.0, 0.0, 0.0]}));
+    w.schedule_operator(c, at).unwrap();
+    let p = w.frame().vehicles[0].state.eta;
+    let sphere = json!({"sphere": {"center_m": [p[0] + 20.0, p[1], p[2]], "radius_m": 2.0}});
+    let (c, at) = command(json!({"type": "add_obstacle", "obstacle": sphere}));
+    assert_eq!(w.schedule_operator(c, at).unwrap().obstacle, Some(0));
+    w.step().unwrap();
+    let after = w.frame().vehicles[2].formation.unwrap();
+    // The leaders' centroid at t = 0 is the reference point: vehicle 2's leader moved onto it.
+    let leaders = &s.structure.as_ref().unwrap().leaders_m;
+    let centroid = leaders.iter().map(|l| Vector3::from(*l)).sum::<Vector3<f64>>() / 4.0;
+    let moved = Vector3::from(after.leader_m) - Vector3::from(before);
+    let want = centroid - Vector3::from(leaders[2]);
+    assert!((moved - want).norm() < 0.1, "moved {moved:?}, want {want:?} (plus one step's travel)");
+    assert!(w.frame().vehicles[0].formation.unwrap().clearance_m.is_finite());
+    assert!(w.events().iter().any(|e| matches!(e.kind, EventKind::Operator { .. })));
+}

@@ -117,14 +117,23 @@ export class OperatorPanel {
     if (this.closed) return 'Stream closed: reopen the session to send commands.';
     if (!this.formation()) {
       const kind = this.scenario?.control?.kind;
-      return `Not under formation control (control.kind ${kind ? `"${kind}"` : 'unknown'}): no operator commands.`;
+      return `Not under formation control, and no virtual structure (control.kind ${kind ? `"${kind}"` : 'unknown'}): no operator commands.`;
     }
     return '';
   }
 
+  /** Whether the session takes operator commands: formation control, or external / autopilot
+   *  control with a structure (whose observer holds the leaders and obstacles). */
   formation() {
     const kind = this.scenario?.control?.kind;
-    return kind ? kind === 'formation' : !!this.run?.hasFormation;
+    if (!kind) return !!this.run?.hasFormation;
+    return kind === 'formation' || (['external', 'autopilot'].includes(kind) && !!this.scenario?.structure);
+  }
+
+  /** Whether a recall applies: only the formation controller's vehicles can be taken over. */
+  recalls() {
+    const kind = this.scenario?.control?.kind;
+    return !kind || kind === 'formation';
   }
 
   /** Greys the forms (a disabled fieldset) with the reason, or enables them. A session never
@@ -136,6 +145,10 @@ export class OperatorPanel {
     this.el.panel.classList.toggle('off', !!why);
     this.el.reason.textContent = why;
     this.el.remove.disabled = !!why || !this.el.rm.options.length || this.el.rm.options[0].value === '';
+    for (const b of this.el.recall.querySelectorAll('button')) {
+      b.disabled = !this.recalls();
+      if (!this.recalls()) b.title = 'Recall needs formation control: this session\'s controller commands the vehicles';
+    }
   }
 
   /** The session's status changed (hello, end, the stream closed early). */

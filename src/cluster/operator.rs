@@ -11,7 +11,7 @@
 
 use crate::engine::{FrameLog, OperateError, Session, operate_on};
 use crate::sim::control::Control;
-use crate::sim::scenario::{FieldError, ScenarioError};
+use crate::sim::scenario::{FieldError, Scenario, ScenarioError};
 use crate::sim::world::{OperatorCommand, OperatorRecord};
 use crate::store::{PgStore, RunStore, records};
 use async_nats::Client;
@@ -135,14 +135,14 @@ pub(crate) async fn relay(
 }
 
 /// The worker's side: takes the commands for `session` (which it runs) until its log ends.
-/// Formation control only: no other session takes commands.
+/// Only for a session that takes commands (`takes_commands`).
 pub(crate) fn serve(
     client: Client,
     store: Arc<PgStore>,
     session: &Arc<Session>,
     log: &Arc<FrameLog>,
 ) {
-    if !matches!(session.scenario.control, Control::Formation(_)) {
+    if !takes_commands(&session.scenario) {
         return;
     }
     let (session, log) = (session.clone(), log.clone());
@@ -180,14 +180,20 @@ pub(crate) fn serve(
     });
 }
 
-/// The commands the store keeps for session `id` (under `control`), for the worker that pulled
-/// it to replay.
+/// Whether a session of `scenario` takes operator commands: one with a structure, under
+/// formation control or under outside control (whose observer holds the structure).
+fn takes_commands(scenario: &Scenario) -> bool {
+    scenario.structure.is_some() && !matches!(scenario.control, Control::OpenLoop(_))
+}
+
+/// The commands the store keeps for session `id` (of `scenario`), for the worker that pulled it
+/// to replay.
 pub(crate) async fn stored_for(
     store: &Arc<PgStore>,
     id: Uuid,
-    control: &Control,
+    scenario: &Scenario,
 ) -> Result<Vec<OperatorRecord>, super::BrokerError> {
-    if !matches!(control, Control::Formation(_)) {
+    if !takes_commands(scenario) {
         return Ok(Vec::new());
     }
     let store = store.clone();

@@ -293,7 +293,7 @@ impl Worker {
         };
         let external = matches!(scenario.control, Control::External(_));
         // Every command the operator gave it (a worker lost mid-run, a rerun): the same run.
-        let operator = super::operator::stored_for(&inner.store, id, &scenario.control).await?;
+        let operator = super::operator::stored_for(&inner.store, id, &scenario).await?;
         let to_replay = controllers::replay_for(&inner.store, id, external, &work, delivered);
         let replay = match to_replay.await? {
             Ok(replay) => replay,

@@ -292,9 +292,16 @@ try {
     await page.click('#refresh');
     const btn = page.locator('#sessions li button', { hasText: 'Replay' }).first();
     await btn.waitFor({ timeout: 10000 });
-    await page.evaluate(() => { window.__shoal.state.frames = 0; });
-    await btn.focus();
-    await page.keyboard.press('Enter');
+    await page.evaluate(() => { window.__shoal.state.frames = 0; window.__shoal.state.hello = null; });
+    // The list is rebuilt whenever a refresh answers (a session's end triggers one): a button
+    // focused just before it was replaced takes no key. Press again until a stream opens.
+    for (let attempt = 0; ; attempt++) {
+      await btn.press('Enter'); // keyboard-operated
+      const opened = await page.waitForFunction(() => window.__shoal.state.hello !== null, null,
+        { timeout: 3000 }).then(() => true, () => false);
+      if (opened) break;
+      assert(attempt < 3, 'pressing Replay opened no stream');
+    }
     await page.waitForFunction(() => window.__shoal.state.ended && window.__shoal.state.frames > 10,
       null, { timeout: 20000 });
     const a = await chartLengths();

@@ -532,12 +532,21 @@ impl World {
         step: u64,
     ) -> Result<OperatorRecord, ScenarioError> {
         let n = self.n_vehicles();
-        let Controller::Formation(run) = &mut self.controller else {
+        let formation = matches!(self.controller, Controller::Formation(_));
+        let Some(run) = formation_run(&mut self.controller) else {
             return Err(ScenarioError::single(
                 "type",
-                "operator commands need formation control (control.kind \"formation\")",
+                "operator commands need a virtual structure: formation control, or external \
+                 or autopilot control with a `structure`",
             ));
         };
+        if !formation && matches!(command, OperatorCommand::Recall(_)) {
+            return Err(ScenarioError::single(
+                "type",
+                "recall needs formation control: under external or autopilot control the \
+                 controller commands the vehicles",
+            ));
+        }
         if self.frame.step >= self.n_steps {
             return Err(ScenarioError::single("(root)", "the run has reached its end"));
         }
@@ -585,7 +594,7 @@ impl World {
     pub fn unschedule_last_operator(&mut self) -> bool {
         let Some(record) = self.operator.pop_unapplied() else { return false };
         if record.obstacle.is_some()
-            && let Controller::Formation(run) = &mut self.controller
+            && let Some(run) = formation_run(&mut self.controller)
         {
             run.unreserve_obstacle();
             if let Some(m) = self.metrics.as_mut() {
@@ -606,7 +615,7 @@ impl World {
     fn apply_operator(&mut self) {
         let (step, t_s) = (self.frame.step, self.frame.t_s);
         while let Some(record) = self.operator.take_due(step) {
-            let Controller::Formation(run) = &mut self.controller else { break };
+            let Some(run) = formation_run(&mut self.controller) else { break };
             match &record.command {
                 OperatorCommand::Recall(r) => {
                     let eta = &self.frame.vehicles[r.vehicle].state.eta;
@@ -1099,6 +1108,16 @@ impl World {
             let speed_sq = nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2];
             stats.peak_speed_sq = stats.peak_speed_sq.max(speed_sq);
         }
+    }
+}
+
+/// The formation controller that holds the structure and the obstacles: the law's, or under
+/// outside control the observer's (when there is a structure).
+fn formation_run(controller: &mut Controller) -> Option<&mut FormationRun> {
+    match controller {
+        Controller::Formation(run) => Some(run),
+        Controller::Outside(out) => out.observer.as_deref_mut(),
+        Controller::OpenLoop(_) => None,
     }
 }
 

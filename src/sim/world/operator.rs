@@ -4,7 +4,8 @@
 //! that step's commands; the world keeps every command it took with its step
 //! ([`OperatorRecord`]), so that a run fed the same records is the same run, bit for bit.
 //!
-//! What each does (formation control only):
+//! What each does (under formation control; under external or autopilot control with a
+//! structure all but `recall`, on the observer that holds the structure and the obstacles):
 //! - `recall`: the vessel takes the vehicle over and brings it to the surface on the autopilot,
 //!   as `trapped.policy: "surface"` does for a trapped vehicle (`world::recovery`);
 //! - `set_node`: the vehicle's node (its offset in the virtual structure) moves; its leader
