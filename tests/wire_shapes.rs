@@ -512,6 +512,42 @@ async fn every_message_body_and_record_keeps_its_shape() {
     assert!(gapped.iter().any(|m| m["type"] == "gap"), "no gap in 3 tries");
     streams.add(gapped);
 
+    // The operator: commands over REST (`202` bodies) and over the stream (`ack`s), applied as
+    // `operator` events, listed by `GET .../operator-commands`. Paced at 2× so that it is live.
+    let mut commanded = serde_json::to_value(preset("paper-no-obstacles").unwrap()).unwrap();
+    commanded["duration_s"] = json!(6.0);
+    commanded["realtime_factor"] = json!(2.0);
+    let id = api.submit(&commanded, &mut sessions).await;
+    let path = format!("/api/v1/sessions/{id}/commands");
+    let sphere = json!({"sphere": {"center_m": [80.0, 0.0, 1.0], "radius_m": 2.0}});
+    let mut accepted = Vec::new();
+    for c in [
+        json!({"type": "set_node", "vehicle": 1, "offset_m": [0.0, -10.0, -5.0], "at_s": 2.0}),
+        json!({"type": "add_obstacle", "obstacle": sphere, "at_s": 2.5}),
+        json!({"type": "append_motion", "speed_mps": 2.0, "yaw_deg": 10.0, "at_s": 3.0}),
+    ] {
+        accepted.push(api.json("POST", &path, Some(&c), 202).await);
+    }
+    problems
+        .push(api.json("POST", &path, Some(&json!({"type": "recall", "vehicle": 9})), 422).await);
+    let mut ws = api.stream(&id, "?every=10").await;
+    let mut messages = vec![next_text(&mut ws).await];
+    for msg in [
+        json!({"type": "recall", "vehicle": 2, "at_s": 4.0}),
+        json!({"type": "recall", "vehicle": 7}),
+    ] {
+        ws.send(Message::Text(msg.to_string().into())).await.unwrap();
+    }
+    messages.extend(read_stream(&mut ws).await);
+    assert_eq!(messages.iter().filter(|m| m["type"] == "ack" || m["type"] == "error").count(), 2);
+    streams.add(messages);
+    golden.json("rest.operator-accepted", &accepted);
+    golden.json(
+        "rest.operator-commands",
+        &[api.get(&format!("/api/v1/sessions/{id}/operator-commands")).await],
+    );
+    sessions.push(api.wait_status(&id, &["completed"]).await);
+
     // Trajectories.
     let mut trajectories = Vec::new();
     let mut csv_headers = String::new();
