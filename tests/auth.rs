@@ -216,6 +216,8 @@ async fn a_user_cannot_read_stream_or_control_another_users_session() {
             ("post", "/resume"),
             ("post", "/cancel"),
             ("post", "/rerun"),
+            ("post", "/commands"),
+            ("get", "/operator-commands"),
             ("delete", ""),
         ] {
             let r =
